@@ -174,6 +174,9 @@ class SystemSettings:
         energy of the affine strain step.
     r_mean : float
         Mean disk radius, m (torque scale).
+    damping_rate, damping_step : float
+        Initial translational damping rate as a fraction of omega_max, and as a fraction of
+        1 / timestep (the rotational rate is scaled with it when relax.lmp lowers the damping).
     contacts : bool
         Unbonded pairs interact through ``pair_style granular`` (linear normal spring of the
         pair's Kr, no friction) instead of ``pair_style zero``.
@@ -195,6 +198,8 @@ class SystemSettings:
     contacts: bool = False
     atom_labels: Sequence[str] = ()
     comm_cutoff: float | None = None
+    damping_rate: float = 0.05
+    damping_step: float = 0.09
     notes: Mapping[str, float] | None = None
 
 
@@ -262,6 +267,8 @@ def render_system(s: SystemSettings) -> str:
         f"variable        kl_mean equal {_num(s.kl_mean)}   # mean Kr*L over bonds, N",
         f"variable        e_scale equal {_num(s.e_scale)}   # sum (Kr+Ks) L^2/2 over bonds, J",
         f"variable        r_mean equal {_num(s.r_mean)}   # mean radius, m",
+        f"variable        damp_rate equal {_num(s.damping_rate)}   # initial damping rate / omega_max",
+        f"variable        damp_step equal {_num(s.damping_step)}   # initial damping rate x timestep",
         "",
     ]
     return "\n".join(out)

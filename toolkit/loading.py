@@ -401,6 +401,8 @@ def system_settings(packing: Packing, coefficients: Coefficients, protocol: Load
         r_mean=float(packing.radius.mean()),
         contacts=protocol.contacts,
         atom_labels=atom_labels,
+        damping_rate=protocol.damping,
+        damping_step=protocol.damping * dyn.omega_max * dyn.timestep,
         notes={
             "omega_max": dyn.omega_max,
             "omega_max_bound": dyn.omega_bound,
