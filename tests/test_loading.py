@@ -331,3 +331,23 @@ def test_cli_load_bad_coefficients_is_a_one_line_input_error(tmp_path, cli):
     assert code == 2
     expected = "rve-toolkit load: error: coeffs.toml: [coefficients.solid]: missing Kb (need Kr, Ks, Kb"
     assert err.strip().splitlines()[-1].startswith(expected)  # after the progress line: one line
+
+
+@pytest.mark.lammps
+def test_completed_relaxations_are_reused_and_progress_is_reported(pack1k, coeffs1k):
+    """Resume: relaxations handed in as completed are not rerun, and the tensor is unchanged.
+
+    Each relaxation starts from the exactly restored reference, so skipping the first three
+    cannot change the last three: C agrees to round-off (1e-12 relative), not just to the
+    convergence tolerance.
+    """
+    seen = []
+    full = effective_tensor(pack1k, coeffs1k, progress=lambda run, done, total: seen.append((done, total)))
+    assert seen == [(i, 6) for i in range(1, 7)]
+    again = []
+    resumed = effective_tensor(
+        pack1k, coeffs1k, completed=full.runs[:3], progress=lambda run, done, total: again.append(run.case)
+    )
+    assert len(again) == 3 and set(again) <= {"eyy", "gxy"}
+    assert resumed.runs[:3] == full.runs[:3]
+    assert rel(resumed.C, full.C) < 1e-12

@@ -63,6 +63,7 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -563,6 +564,8 @@ def effective_tensor(
     comm=None,
     plane: str = "strain",
     cases: tuple[str, ...] = CASES,
+    progress=None,
+    completed: Sequence[LoadRun] = (),
 ) -> EffectiveTensor:
     """Effective 2D stiffness of a bonded packing from the three DEM load cases.
 
@@ -581,6 +584,13 @@ def effective_tensor(
         Default ``MPI.COMM_WORLD``; every rank must call this function.
     plane : {"strain", "stress"}
         Interpretation of the 2D moduli for the 3D reading in the result.
+    progress : callable, optional
+        ``progress(run, done, total)`` after each relaxation (a :class:`LoadRun`; ``done`` of ``total``
+        relaxations finished), on every rank.
+    completed : sequence of LoadRun, optional
+        Relaxations already done (a checkpoint of an interrupted run of the same packing, coefficients
+        and protocol): they are not run again. Each relaxation starts from the restored reference, so
+        skipping some does not change the others.
 
     Returns
     -------
@@ -613,12 +623,20 @@ def effective_tensor(
         raise InputError("rank 0 failed to write the run folder")
     folder = Path(folder)
     t0 = time.perf_counter()
+    done = {(r.case, float(r.strain)): r for r in completed}
     runs: list[LoadRun] = []
+    total = len(cases) * len(_strains(protocol))
+    todo = [(c, e) for c in cases for e in _strains(protocol) if (c, float(e)) not in done]
+    setup_seconds = 0.0
     try:
         with Engine(comm=comm) as engine:
-            setup_seconds = setup_engine(engine, folder)
+            if todo:
+                setup_seconds = setup_engine(engine, folder)
             for case in cases:
                 for e in _strains(protocol):
+                    if (case, float(e)) in done:
+                        runs.append(done[(case, float(e))])
+                        continue
                     run = relax_case(engine, folder, case, e, protocol)
                     runs.append(run)
                     log.info(
@@ -630,6 +648,8 @@ def effective_tensor(
                         run.residual_torque,
                         run.seconds,
                     )
+                    if progress is not None:
+                        progress(run, len(runs), total)
     finally:
         comm.Barrier()
         if temporary and comm.Get_rank() == 0:

@@ -134,10 +134,12 @@ class PackingStats:
     history: list = field(default_factory=list)
 
 
-def make_packing(spec: PackingSpec, *, comm=None) -> Packing:
+def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
     """Generate, settle and bond a packing (steps 1-5 of the module notes). Untagged.
 
-    All ranks of ``comm`` must call it; every rank returns the same packing.
+    All ranks of ``comm`` must call it; every rank returns the same packing. ``progress``, if
+    given, is called as ``progress(step, overlap, target, seconds)`` after the first quench
+    (step 0) and after each secant step, on every rank.
 
     Returns
     -------
@@ -171,6 +173,8 @@ def make_packing(spec: PackingSpec, *, comm=None) -> Packing:
         overlap, _ = _overlaps(x, y, r, box)
         history.append((fraction, overlap))
         log.info("quench at fraction %.4f: mean overlap %.3g (%d steps)", fraction, overlap, steps)
+        if progress is not None:
+            progress(0, overlap, spec.target_overlap, time.perf_counter() - t0)
         seconds["quench"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         for _ in range(spec.max_secant):
@@ -185,6 +189,8 @@ def make_packing(spec: PackingSpec, *, comm=None) -> Packing:
             overlap, _ = _overlaps(x, y, r, box)
             history.append((fraction, overlap))
             log.info("secant to fraction %.5f: mean overlap %.3g (%d steps)", fraction, overlap, steps)
+            if progress is not None:
+                progress(len(history) - 1, overlap, spec.target_overlap, time.perf_counter() - t0)
         else:
             log.warning(
                 "packing: mean overlap %.3g after %d secant steps (target %.3g)",

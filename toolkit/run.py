@@ -39,6 +39,25 @@ def _elapsed(t0: float) -> str:
     return f"{time.perf_counter() - t0:6.1f} s"
 
 
+def _packing_progress(t_all: float):
+    """Progress of the packing's secant search: overlap against its target, elapsed, rough ETA."""
+
+    def report(step: int, overlap: float, target: float, seconds: float) -> None:
+        miss = abs(overlap / target - 1.0) if target > 0 else 0.0
+        if miss <= 0.3:
+            eta = "bonding next"
+        else:
+            # secant steps converge superlinearly: about one more when within 3x, two otherwise
+            left = 1 if miss < 2.0 else 2
+            eta = f"ETA ~{seconds / (step + 1) * left:.0f} s"
+        _progress(
+            f"[packing]     {'quench' if step == 0 else f'secant {step}'}: mean overlap {overlap:.2e} "
+            f"(target {target:.1e} +-30%), {eta}  {_elapsed(t_all)}"
+        )
+
+    return report
+
+
 def packing_cache_path(spec, folder: Path) -> Path:
     """Cached bonded (untagged) packing for ``spec``: same parameters, same file."""
     from . import __version__
@@ -212,7 +231,7 @@ def run_case(
         _progress(f"[packing]     {spec.n} disks from cache {path.name}  {_elapsed(t_all)}")
     else:
         _progress(f"[packing]     generating {spec.n} disks (LAMMPS, {comm.Get_size()} rank(s)) ...")
-        bonded = make_packing(spec, comm=comm)
+        bonded = make_packing(spec, comm=comm, progress=_packing_progress(t_all))
         if comm.Get_rank() == 0:
             path.parent.mkdir(parents=True, exist_ok=True)
             save_packing(path, bonded)
@@ -243,8 +262,24 @@ def run_case(
 
     t0 = time.perf_counter()
     _progress("[loading]     three load cases at +e and -e ...")
+
+    def load_progress(run, done: int, total: int) -> None:
+        spent = time.perf_counter() - t0
+        eta = spent / done * (total - done)
+        _progress(
+            f"[loading]     {run.case} {run.strain:+.0e}: {run.steps} steps, stress error "
+            f"{run.stress_error:.1e}; {done}/{total} ({100 * done / total:.0f}%), ETA {eta:.0f} s  "
+            f"{_elapsed(t_all)}"
+        )
+
     dem = effective_tensor(
-        tagged, cal.coefficients(), protocol=protocol, out=deck_dir, comm=comm, plane=case.plane
+        tagged,
+        cal.coefficients(),
+        protocol=protocol,
+        out=deck_dir,
+        comm=comm,
+        plane=case.plane,
+        progress=load_progress,
     )
     timing["loading"] = time.perf_counter() - t0
     steps = dem.steps()
