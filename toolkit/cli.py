@@ -269,6 +269,34 @@ def cmd_load(args) -> int:
     return 0
 
 
+def cmd_study(args) -> int:
+    from . import study
+    from .case import load_case
+    from .engine import mpi_comm
+
+    # every option is checked before anything runs or is written
+    particles = list(study.DEFAULT_PARTICLES)
+    if args.particles is not None:
+        particles = study.parse_particles(args.particles)
+    tolerances = study.parse_tolerances(args.tolerance) if args.tolerance is not None else None
+    seeds = study.parse_seeds(args.seeds)
+    case = load_case(args.case)
+    out_dir = Path(args.out) if args.out else None
+    if out_dir is not None and (out_dir / "study.json").exists() and not args.overwrite:
+        raise InputError(f"{out_dir}: holds a previous study; use another --out, or --overwrite")
+    result = study.run_study(case, particles=particles, seeds=seeds, tolerances=tolerances, comm=mpi_comm())
+    paths = study.write_study(result, out_dir, overwrite=args.overwrite) if is_root() else {}
+    d = result.to_dict()
+    if args.json:
+        say(json.dumps(d, allow_nan=False))
+    else:
+        say("")
+        say(result.table())
+        if paths:
+            say(f"study in {paths['study.json'].parent}")
+    return 0
+
+
 # -- output formatting ---------------------------------------------------------------------------
 
 
@@ -405,6 +433,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force-tol", type=float, default=1e-2, help="residual force tolerance (default 1e-2)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_load)
+
+    p = sub.add_parser("study", help="speed against error: DEM over packing sizes, tolerances and seeds")
+    p.add_argument("case", help="case file (TOML) with an [image]")
+    p.add_argument(
+        "--particles",
+        help="comma-separated packing sizes (default: 1000,4000,16000,64000)",
+    )
+    p.add_argument(
+        "--tolerance", help="comma-separated loading stress tolerances (default: the protocol's, 3e-4)"
+    )
+    p.add_argument("--seeds", default="1", help="seeds per setting: the case seed + 0..n-1 (default 1)")
+    p.add_argument("--out", help="study folder (default: a new study-NNN folder in the case's output folder)")
+    p.add_argument("--overwrite", action="store_true", help="replace a previous study in --out")
+    p.add_argument("--json", action="store_true", help="print study.json to stdout")
+    p.set_defaults(func=cmd_study)
 
     p = sub.add_parser("image2text", help="write an image as an ImageJ text image of integers")
     p.add_argument("input", help="PNG/TIFF/BMP/.npy/.txt image")

@@ -1,0 +1,41 @@
+"""The example drivers run as a user runs them, and their answers obey the physics they show."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from conftest import EXAMPLES
+
+
+@pytest.mark.lammps
+@pytest.mark.slow
+def test_kerogen_loop_softens_monotonically_with_kerogen(tmp_path):
+    """More kerogen can only soften the sample: every stiffness falls, in all three methods.
+
+    draw_sample draws the quartz grains and then the lenses from one seeded stream, so the
+    kerogen pixels at 0.3 contain those at 0.1 (illite or quartz turned into the softest phase),
+    and both fractions are tagged onto the same cached packing. Softening part of a linear
+    elastic body lowers its energy for every imposed strain (C decreases in the positive
+    semi-definite order), so E1, E2, k and mu must fall for FFT and DEM, and PSCM's E too. The
+    drop is ~40 %, far above the DEM's 3e-4 relaxation tolerance.
+    """
+    env = dict(os.environ, RVE_TOOLKIT_CACHE=str(tmp_path / "cache"), PYTHONWARNINGS="error")
+    script = EXAMPLES / "kerogen_loop" / "kerogen_loop.py"
+    args = ["--fractions", "0.1,0.3", "--particles", "400", "--out", str(tmp_path / "out")]
+    proc = subprocess.run(
+        [sys.executable, str(script), *args], capture_output=True, text=True, env=env, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "out" / "kerogen_E.png").stat().st_size > 1000
+    rows = json.loads((tmp_path / "out" / "kerogen_E.json").read_text())
+    assert [round(r["kerogen_image"], 1) for r in rows] == [0.1, 0.3]
+    low, high = rows
+    for method in ("dem", "fullfield"):
+        for key in ("E1", "E2", "k", "mu"):
+            assert high[method][key] < 0.9 * low[method][key], (method, key)
+    assert high["pscm_realized"]["E"] < 0.9 * low["pscm_realized"]["E"]
+    assert len(proc.stdout.strip().splitlines()) == 4  # header, two rows, "wrote ..."
