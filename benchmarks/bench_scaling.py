@@ -1,0 +1,206 @@
+"""Cost growth of the DEM stages with the particle count, and the parallel efficiency (a benchmark).
+
+For each N the script runs, in a child process, the stages of a run on the bundled oil-shale
+image (``examples/oil_shale``, 20 mm): packing (LAMMPS, FIRE), tagging, and the three load cases
+at +e and -e with the default protocol, with the bond coefficients the run calibrates (the
+calibration table, measured once per packing statistics on at most 16,000 disks and then cached,
+is a one-off cost reported apart and left out of the totals).
+It prints per N: seconds per stage, FIRE steps, load steps per relaxation, atom-steps per second,
+peak memory per rank; then
+
+- the exponent of the total cost in N (least-squares fit of log seconds on log N, serial runs),
+- the exponent of the load steps per relaxation in N (damped relaxation: about 1/2 expected if
+  the slowest, system-size mode limited it; see the note printed with the result),
+- the parallel efficiency from 1 to 2 ranks at every N in ``--efficiency`` (goal >= 80 % at
+  N >= 64k): t1 / (2 t2), both measured in this run, one after the other.
+
+Run::
+
+    python benchmarks/bench_scaling.py                                  # 4k, 16k, 64k; 2 ranks at 64k
+    python benchmarks/bench_scaling.py --sizes 4000,16000,64000,256000 --json scaling.json
+    python benchmarks/bench_scaling.py --sizes 1000000 --efficiency none   # the 1M run of the README
+
+The machine is shared: read the ratios (exponents, efficiency), not the absolute seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+CASE = REPO / "examples" / "oil_shale" / "case.toml"
+
+
+def child(n: int, seed: int) -> dict:
+    """One run of the stages at N disks on every rank of COMM_WORLD; rank 0 returns the figures."""
+    import resource
+
+    from toolkit.api import calibrate_case, case_phase_map
+    from toolkit.case import load_case
+    from toolkit.engine import mpi_comm
+    from toolkit.loading import effective_tensor
+    from toolkit.packing import make_packing, tag_packing
+
+    comm = mpi_comm()
+    case = load_case(CASE)
+    pmap = case_phase_map(case)
+    spec = case.packing_spec(particles=n, seed=seed)
+    t0 = time.perf_counter()
+    bonded = make_packing(spec, comm=comm)
+    t_pack = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    voids = [p.name for p in case.phases if p.void]
+    tagged, _ = tag_packing(bonded, pmap, voids)
+    t_tag = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    # the run's own calibration (table cached after its first measurement: a one-off cost)
+    cal = calibrate_case(case, particles=min(n, 16000), r_mean=float(tagged.radius.mean()), comm=comm)
+    t_cal = time.perf_counter() - t0
+    coefficients = cal.coefficients()
+    t0 = time.perf_counter()
+    dem = effective_tensor(tagged, coefficients, comm=comm, plane=case.plane)
+    t_load = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # MiB (Linux: kB)
+    peak_max = comm.allreduce(peak, op=_mpi_max())
+    load_steps = [r.steps for r in dem.runs]
+    fire_steps = int(bonded.meta["stats"]["steps"])
+    return {
+        "n_requested": n,
+        "n_disks": int(tagged.n),
+        "n_bonds": int(len(tagged.bonds)),
+        "ranks": comm.Get_size(),
+        "seconds": {"packing": t_pack, "tagging": t_tag, "loading": t_load, "total": t_pack + t_tag + t_load},
+        "calibration_seconds": t_cal,
+        "calibration_cached": bool(cal.cached),
+        "fire_steps": fire_steps,
+        "load_steps_per_relaxation": float(np.mean(load_steps)),
+        "load_steps": load_steps,
+        "atom_steps_per_second": {
+            "packing": n * fire_steps / t_pack,
+            "loading": tagged.n * sum(load_steps) / t_load,
+        },
+        "peak_memory_mib_per_rank": peak_max,
+        "C": dem.C_sym.tolist(),
+    }
+
+
+def _mpi_max():
+    from mpi4py import MPI
+
+    return MPI.MAX
+
+
+def run_child(n: int, ranks: int, seed: int, timeout: float) -> dict:
+    cmd = [sys.executable, __file__, "--child", str(n), "--seed", str(seed)]
+    if ranks > 1:
+        mpirun = Path(sys.executable).parent / "mpirun"
+        cmd = [str(mpirun) if mpirun.exists() else "mpirun", "-np", str(ranks), *cmd]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    if proc.returncode != 0:
+        raise SystemExit(f"N={n} on {ranks} rank(s) failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def fit_exponent(n: list[float], y: list[float]) -> float:
+    """Slope of log y on log n (least squares); NaN with fewer than two points."""
+    if len(n) < 2:
+        return math.nan
+    return float(np.polyfit(np.log(n), np.log(y), 1)[0])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="4000,16000,64000", help="particle counts (serial runs)")
+    parser.add_argument("--efficiency", default="64000", help="sizes also run on 2 ranks, or 'none'")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--timeout", type=float, default=4 * 3600.0, help="per child run, s")
+    parser.add_argument("--json", type=Path, help="write every figure to this file")
+    parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+
+    if args.child:
+        result = child(args.child, args.seed)
+        from toolkit.parallel import is_root
+
+        if is_root():
+            print(json.dumps(result), flush=True)
+        return 0
+
+    sizes = [int(s) for s in args.sizes.split(",")]
+    eff_sizes = [] if args.efficiency == "none" else [int(s) for s in args.efficiency.split(",")]
+    runs: list[dict] = []
+    print(
+        f"{'N':>8} {'ranks':>5} {'disks':>8} {'pack s':>8} {'tag s':>6} {'load s':>8} {'FIRE st':>8} "
+        f"{'load st':>8} {'Matom-st/s pack':>16} {'load':>6} {'MiB/rank':>9}"
+    )
+    for n in sorted(set(sizes) | set(eff_sizes)):
+        for ranks in (1, 2) if n in eff_sizes else (1,):
+            r = run_child(n, ranks, args.seed, args.timeout)
+            runs.append(r)
+            s, a = r["seconds"], r["atom_steps_per_second"]
+            print(
+                f"{n:8d} {ranks:5d} {r['n_disks']:8d} {s['packing']:8.1f} {s['tagging']:6.2f} "
+                f"{s['loading']:8.1f} {r['fire_steps']:8d} {r['load_steps_per_relaxation']:8.0f} "
+                f"{a['packing'] / 1e6:16.2f} {a['loading'] / 1e6:6.2f} {r['peak_memory_mib_per_rank']:9.0f}",
+                flush=True,
+            )
+
+    serial = [r for r in runs if r["ranks"] == 1]
+    ns = [r["n_disks"] for r in serial]
+    summary = {
+        "exponent_total": fit_exponent(ns, [r["seconds"]["total"] for r in serial]),
+        "exponent_packing": fit_exponent(ns, [r["seconds"]["packing"] for r in serial]),
+        "exponent_loading": fit_exponent(ns, [r["seconds"]["loading"] for r in serial]),
+        "exponent_load_steps": fit_exponent(ns, [r["load_steps_per_relaxation"] for r in serial]),
+        "exponent_fire_steps": fit_exponent(ns, [r["fire_steps"] for r in serial]),
+        "efficiency_1_to_2": {},
+    }
+    for n in eff_sizes:
+        one = next(r for r in runs if r["n_requested"] == n and r["ranks"] == 1)
+        two = next(r for r in runs if r["n_requested"] == n and r["ranks"] == 2)
+        summary["efficiency_1_to_2"][n] = {
+            stage: one["seconds"][stage] / (2.0 * two["seconds"][stage])
+            for stage in ("packing", "loading", "total")
+        }
+    print()
+    print(
+        f"cost exponent (seconds ~ N^a, serial): total {summary['exponent_total']:.2f}, packing "
+        f"{summary['exponent_packing']:.2f}, loading {summary['exponent_loading']:.2f}"
+    )
+    a = summary["exponent_load_steps"]
+    print(
+        f"steps exponent: load steps per relaxation ~ N^{a:.2f}, "
+        f"FIRE steps ~ N^{summary['exponent_fire_steps']:.2f}"
+    )
+    print(
+        "  damped relaxation limited by the box-size mode would need steps ~ N^0.5 "
+        "(slowest frequency ~ 1/L); "
+        + (
+            "the measured exponent is below that: the affine start leaves mostly local, non-affine "
+            "relaxation, whose slow modes are set by the microstructure (phases, pores), not the box"
+            if a < 0.4
+            else "the measured exponent is close to it: the box-size mode limits convergence"
+        )
+    )
+    for n, e in summary["efficiency_1_to_2"].items():
+        print(
+            f"parallel efficiency 1 -> 2 ranks at N={n}: packing {100 * e['packing']:.0f} %, loading "
+            f"{100 * e['loading']:.0f} %, total {100 * e['total']:.0f} % (goal >= 80 %)"
+        )
+    if args.json:
+        args.json.write_text(json.dumps({"runs": runs, "summary": summary}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
