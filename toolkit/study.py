@@ -304,12 +304,13 @@ def run_study(
     case : Case
         A case with an ``[image]``.
     particles : sequence of int
-        Requested packing sizes (disks, each >= 50).
+        Requested packing sizes (disks, each >= 50); run in increasing order, duplicates dropped.
     seeds : int or sequence of int
         A count ``n`` (the case's packing seed + 0 .. n-1) or an explicit list of packing seeds.
     tolerances : sequence of float, optional
-        Loading stress tolerances (``LoadProtocol.tol``, dimensionless, > 0); default: the
-        protocol's default only.
+        Loading stress tolerances (``LoadProtocol.tol``, dimensionless, > 0), run loosest first;
+        default: the protocol's default only. The finest setting is the largest packing with the
+        tightest tolerance.
     cache : path, optional
         Folder of cached packings and calibration tables (default ``$RVE_TOOLKIT_CACHE`` or
         ``~/.cache/rve-toolkit``).
@@ -354,17 +355,18 @@ def run_study(
     combos = [(n, tol, s) for n in particles for tol in tolerances for s in seed_list]
     runs: list[dict] = []
     for i, (n, tol, seed) in enumerate(combos, start=1):
-        report(f"[study]       run {i}/{len(combos)}: {n} disks, tol {tol:.0e}, seed {seed}")
+        report(f"[study]       run {i}/{len(combos)}: {n} disks, tol {tol:.2g}, seed {seed}")
         protocol = replace(LoadProtocol(), tol=tol)
         result = run_case(
             case, particles=n, seed=seed, cache=cache, protocol=protocol, fullfield=False, comm=comm
         )
         runs.append(_run_row(result, n, tol, seed))
         spent = time.perf_counter() - t_all
+        eta = _eta(runs, combos[i:])
         report(
             f"[study]       run {i}/{len(combos)} done: k {runs[-1]['k'] / 1e9:.4g} GPa, "
             f"mu {runs[-1]['mu'] / 1e9:.4g} GPa, {runs[-1]['time']['total']:.1f} s; "
-            f"study {spent:.0f} s"
+            f"study {spent:.0f} s" + (f", rough ETA {eta:.0f} s" if eta else "")
         )
 
     finest_key = (max(particles), min(tolerances))
@@ -405,6 +407,17 @@ def run_study(
     grid = {"particles": particles, "tolerances": tolerances, "seeds": seed_list}
     meta = {"versions": _versions(__version__), "ranks": int(comm.Get_size())}
     return StudyResult(case, runs, settings, references, grid, time.perf_counter() - t_all, meta)
+
+
+def _eta(done: list[dict], left: list[tuple]) -> float:
+    """Rough remaining wall time (s): the mean time of finished runs of the same size, else the
+    largest finished size's scaled as N^1.25 (packing grows faster than N, loading about as N)."""
+    by_n: dict[int, list[float]] = {}
+    for r in done:
+        by_n.setdefault(r["particles"], []).append(r["time"]["total"])
+    n_top = max(by_n)
+    t_top = float(np.mean(by_n[n_top]))
+    return sum(float(np.mean(by_n[n])) if n in by_n else t_top * (n / n_top) ** 1.25 for n, _, _ in left)
 
 
 def _fullfield_reference(case: Case, comm, report) -> dict:
@@ -526,6 +539,8 @@ def write_study(
     """
     from .atomic import atomic_open
 
+    if out_dir is None and result.case.output_dir is None:
+        raise InputError("write_study: the case has no output folder (parsed from text); give out_dir")
     if out_dir is None:
         while True:  # another study may take the same number meanwhile: mkdir decides
             out_dir = next_study_dir(result.case.output_dir)
@@ -658,7 +673,7 @@ def format_table(d: dict) -> str:
     for s in d["settings"]:
         ef, eff, ep = s["error_vs_finest"], s["error_vs_fullfield"] or {}, s["dem_vs_pscm_realized"]
         lines.append(
-            f"{s['particles']:7d} {s['n_realized']:7.0f} {s['tol']:7.0e} {s['time']['total']:8.1f} "
+            f"{s['particles']:7d} {s['n_realized']:7.0f} {s['tol']:7.1e} {s['time']['total']:8.1f} "
             f"{s['time_cold']:8.1f} {s['steps']:7.0f} {s['k'] / 1e9:8.3f} {s['mu'] / 1e9:8.3f} "
             f"{_pct(s['spread']['k'], 7)} {_pct(s['spread']['mu'], 7)} | {_pct(ef['C'])} "
             f"{_pct(ef['k'], 7, True)} {_pct(ef['mu'], 7, True)} | {_pct(eff.get('C'))} "
@@ -667,7 +682,7 @@ def format_table(d: dict) -> str:
         )
     lines.append("")
     lines.append(
-        f"finest: {fine['particles']} disks, tol {fine['tol']:.0e}: k {fine['k'] / 1e9:.3f}, "
+        f"finest: {fine['particles']} disks, tol {fine['tol']:.2g}: k {fine['k'] / 1e9:.3f}, "
         f"mu {fine['mu'] / 1e9:.3f} GPa"
     )
     if ff is not None:
@@ -699,32 +714,44 @@ def plot_study(d: dict, path: Path) -> bool:
         return False
     from .atomic import atomic_path
 
-    many_tol = len(d["grid"]["tolerances"]) > 1
+    tolerances = d["grid"]["tolerances"]
     fig = Figure(figsize=(6.4, 4.6), dpi=120)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    series = [
-        ("error_vs_fullfield", "vs FFT reference (image)", "o"),
-        ("error_vs_finest", "vs finest setting", "s"),
+    references = [
+        ("error_vs_fullfield", "vs FFT reference (image)", "o", "C0"),
+        ("error_vs_finest", "vs finest setting", "s", "C1"),
     ]
+    styles = ("-", "--", ":", "-.")
     plotted = False
-    for key, label, marker in series:
-        pts = [
-            (s["time_cold"], s[key]["C"], s["spread"].get(key) or 0.0, s)
-            for s in d["settings"]
-            if s[key] is not None and s[key]["C"] is not None and s[key]["C"] > 0 and s["time_cold"] > 0
-        ]
-        if not pts:
-            continue
-        t = np.array([p[0] for p in pts])
-        e = np.array([p[1] for p in pts])
-        sp = np.array([p[2] for p in pts])
-        lower = np.minimum(sp, 0.9 * e)  # keep the bar above zero on a log axis
-        ax.errorbar(t, e, yerr=[lower, sp], fmt=marker + "-", capsize=3, label=label)
-        plotted = True
-        for ti, ei, _, s in pts:
-            text = f"{s['particles']}" + (f", {s['tol']:.0e}" if many_tol else "")
-            ax.annotate(text, (ti, ei), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    for key, label, marker, color in references:
+        for i, tol in enumerate(tolerances):  # one line per tolerance, along the packing size
+            pts = [
+                (s["time_cold"], s[key]["C"], s["spread"].get(key) or 0.0, s["particles"])
+                for s in d["settings"]
+                if s["tol"] == tol
+                and s[key] is not None
+                and s[key]["C"] is not None
+                and s[key]["C"] > 0  # the finest setting against itself has no place on a log axis
+                and s["time_cold"] > 0
+            ]
+            if not pts:
+                continue
+            t, e, sp, n = (np.array(v) for v in zip(*pts, strict=True))
+            lower = np.minimum(sp, 0.9 * e)  # keep the bar above zero on a log axis
+            ax.errorbar(
+                t,
+                e,
+                yerr=[lower, sp],
+                fmt=marker,
+                linestyle=styles[i % len(styles)],
+                color=color,
+                capsize=3,
+                label=label + (f", tol {tol:.2g}" if len(tolerances) > 1 else ""),
+            )
+            plotted = True
+            for ti, ei, ni in zip(t, e, n, strict=True):
+                ax.annotate(f"{ni}", (ti, ei), textcoords="offset points", xytext=(4, 4), fontsize=7)
     if plotted:
         ax.set_xscale("log")
         ax.set_yscale("log")
