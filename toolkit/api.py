@@ -24,18 +24,25 @@ __all__ = [
 
 
 def case_phase_map(case: Case):
-    """Read the case's phase image with its legend and sample size -> :class:`toolkit.images.PhaseMap`."""
+    """Read the case's phase image with its legend and sample size -> :class:`toolkit.images.PhaseMap`.
+
+    Under MPI rank 0 reads and decodes the image and broadcasts the phase map (warnings about it
+    appear once, on rank 0; an error is raised on every rank).
+    """
     from . import images
+    from .parallel import root_only
 
     if case.image is None:
         raise CaseError(f"{case.path.name if case.path else '<case>'}: the case has no [image]")
-    return images.read_phase_map(
-        case.image.path,
-        case.legend(),
-        case.sample_size,
-        tolerance=case.image.tolerance,
-        unmatched=case.image.unmatched,
-        allow_large=case.image.allow_large,
+    return root_only(
+        lambda: images.read_phase_map(
+            case.image.path,
+            case.legend(),
+            case.sample_size,
+            tolerance=case.image.tolerance,
+            unmatched=case.image.unmatched,
+            allow_large=case.image.allow_large,
+        )
     )
 
 

@@ -208,21 +208,26 @@ class Case:
 
 
 def load_case(path: str | Path) -> Case:
-    """Read and validate a TOML case file.
+    """Read and validate a TOML case file (under MPI rank 0 reads it and broadcasts the text).
 
     Raises
     ------
     CaseError
         Missing or unreadable file, invalid TOML, or any invalid field (one line, naming it).
     """
+    from .parallel import root_only
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise CaseError(f"{path}: case file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CaseError(f"{path}: cannot read case file ({exc})") from None
-    return parse_case(text, path=path)
+
+    def read() -> str:
+        try:
+            return path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise CaseError(f"{path}: case file not found") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise CaseError(f"{path}: cannot read case file ({exc})") from None
+
+    return parse_case(root_only(read), path=path)  # under MPI: read on rank 0, text broadcast
 
 
 def parse_case(text: str, *, path: str | Path | None = None) -> Case:

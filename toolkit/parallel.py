@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["launcher_rank", "is_root", "say"]
+__all__ = ["launcher_rank", "is_root", "say", "under_mpi", "root_only"]
 
 _RANK_VARS = ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "PMIX_RANK", "SLURM_PROCID")
 
@@ -34,3 +34,35 @@ def say(*args, file=None, **kwargs) -> None:
     """``print`` on rank 0 only."""
     if is_root():
         print(*args, file=file or sys.stdout, flush=True, **kwargs)
+
+
+def under_mpi() -> bool:
+    """True when started by an MPI launcher (or MPI is already loaded)."""
+    return "mpi4py.MPI" in sys.modules or any(var in os.environ for var in _RANK_VARS)
+
+
+def root_only(fn, comm=None):
+    """``fn()`` evaluated on rank 0 only; every rank gets its value (or raises its exception).
+
+    For reading inputs once (a case file, a phase image) and sharing them: ranks never read the
+    same file side by side, and a bad input raises the same error on every rank. Without MPI (and
+    no ``comm``) it is just ``fn()``.
+    """
+    if comm is None:
+        if not under_mpi():
+            return fn()
+        from .engine import mpi_comm
+
+        comm = mpi_comm()
+    if comm.Get_size() == 1:
+        return fn()
+    value = error = None
+    if comm.Get_rank() == 0:
+        try:
+            value = fn()
+        except Exception as exc:  # shared, then raised on every rank
+            error = exc
+    value, error = comm.bcast((value, error), root=0)
+    if error is not None:
+        raise error
+    return value
