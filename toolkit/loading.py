@@ -38,11 +38,19 @@ Protocol (why a relaxation takes ~100 steps)
   force minus the damping force) relative to the typical bond force |e| mean(Kr L), and the RMS
   elastic torque relative to that force times the mean radius, below ``force_tol``; (2) the
   remaining change of the average stress, estimated from its changes d1, d2 over two consecutive
-  windows of 3 checks as d2 / (1 - d2/d1) (geometric tail; the ratio is capped at 0.95)
+  windows of 3 samples as d2 / (1 - d2/d1) (geometric tail; the ratio is capped at 0.99)
   relative to its norm, below ``tol``. The stresses one and two windows back come from a delay
-  line of ``fix ave/time`` (see load.lmp), so the whole relaxation is one ``run``. A plain window
-  change underestimates slow tails: with 30 x stiffness contrast it stopped at 1.5e-3 error; the
-  extrapolated estimate at 2e-4.
+  line of ``fix ave/time`` (see relax.lmp). A plain window change underestimates slow tails: with
+  30 x stiffness contrast it stopped at 1.5e-3 error; the extrapolated estimate at 2e-4.
+- **Slow tails** (porous, high-contrast networks: the slowest modes ~100-400 x below omega_max).
+  Not converged after 20 checks, the relaxation continues in stages (after 20, 40, 80, 160, 320
+  checks); at each stage (1) the delay line samples less often (every 2, 4, then 8 checks), so its
+  windows follow the slowest decay, not the faster, underdamped modes that oscillate on a 30-step
+  window; (2) the damping is lowered to critical for the tail when the tail is an overdamped,
+  monotone decay (rate from d2/d1; never below 0.1 x the initial damping). With fixed 30-step
+  windows a 1000:1 contrast (2000 disks) stopped with 1-4 % error in C (the oscillating modes made
+  d2 small at the wrong time); staged, within 1.5e-4 of an exact sparse static solve of the same
+  network, at 1.9 x the steps of the early stop; 25 % pores: 0.8 x the steps, error 1.9e-4 -> 2e-5.
   Defaults (tol 3e-4, force_tol 1e-2) gave 0.7e-4-2.7e-4 error in C at stop on 4k-16k packs
   with Ks/Kr 0.1-1, Kb > 0 and phase contrasts 0.1-30. Angles below ~1e-8 rad are noise in
   bpm/rotational (acos); the residual floor is ~2e-5 at e = 1e-4 on random packs and ~1e-3 on
@@ -513,7 +521,19 @@ def relax_case(
     steps = int(lmp.extract_global("ntimestep")) - int(round(float(lmp.extract_variable("step0"))))
     var = {
         name: float(lmp.extract_variable(name))
-        for name in ("res_f", "res_t", "err_est", "converged", "unstable", "e_kin", "sxx", "syy", "sxy")
+        for name in (
+            "res_f",
+            "res_t",
+            "err_est",
+            "converged",
+            "unstable",
+            "e_kin",
+            "sxx",
+            "syy",
+            "sxy",
+            "dscale",
+            "period",
+        )
     }
     if var["unstable"] > 0.5:
         raise ConvergenceError(
@@ -528,6 +548,12 @@ def relax_case(
             f"{var['err_est']:.3g} (tolerance {protocol.tol:g}); raise max_steps ({protocol.step_limit}) "
             f"or loosen the tolerances"
         )
+    log.debug(
+        "%s: final damping %.3g x the initial, stop-criterion sampling every %d steps",
+        where,
+        var["dscale"],
+        int(var["period"]),
+    )
     nlocal = int(lmp.extract_global("nlocal"))
     satom = lmp.numpy.extract_compute("satom", lammps.LMP_STYLE_ATOM, lammps.LMP_TYPE_ARRAY)
     area = float(lmp.get_thermo("vol"))  # current (strained) cell area: Cauchy stress, as compute pressure
