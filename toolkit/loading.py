@@ -7,7 +7,8 @@ the three load cases exx, eyy, gxy at +e and -e through the LAMMPS Python interf
 stress from per-atom virials and returns an :class:`~toolkit.stress.EffectiveTensor`. The six
 relaxations share one LAMMPS instance (one ``read_data``): ``relax.lmp`` restores the unstrained
 reference exactly before each, and a fresh ``lmp -in load.lmp`` of any one case gives the same
-stress to round-off (``tests/test_decks.py``).
+stress to round-off (``tests/test_decks.py``; a slow, staged one in ``tests/test_hard_cases.py``): every
+relaxation starts at a multiple of 8 checks, so the delay line samples at the same relative steps.
 
 Protocol (why a relaxation takes ~100 steps)
 --------------------------------------------
