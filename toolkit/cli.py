@@ -182,23 +182,81 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_run(args) -> int:
+    import signal
+
     from .case import load_case
+    from .checkpoint import CHECKPOINT_FILE, latest_run_dir
     from .engine import mpi_comm
+    from .errors import ConvergenceError
+    from .parallel import root_only
     from .report import summary_table
     from .run import next_run_dir, run_case, write_outputs
 
     case = load_case(args.case)
     comm = mpi_comm()
-    if args.out:
+    resume = args.resume is not None
+    if resume:
+        if args.out or args.overwrite:
+            raise InputError("--resume [DIR] names the run folder to continue: drop --out and --overwrite")
+        if args.resume:
+            out_dir = Path(args.resume)
+        else:
+            out_dir = root_only(lambda: latest_run_dir(case.output_dir), comm)
+    elif args.out:
         out_dir = Path(args.out)
-        if (out_dir / "results.json").exists() and not args.overwrite:
-            raise InputError(f"{out_dir}: holds a previous run; use another --out, or --overwrite")
+        previous = [n for n in ("results.json", CHECKPOINT_FILE) if (out_dir / n).exists()]
+        if previous and not args.overwrite:
+            raise InputError(
+                f"{out_dir}: holds a previous run ({previous[0]}); use --resume {out_dir}, another --out, "
+                f"or --overwrite"
+            )
+        if previous and is_root():  # no stale results beside the new run's checkpoint
+            for name in ("results.json", "report.md"):
+                (out_dir / name).unlink(missing_ok=True)
     else:
         out_dir = next_run_dir(case.output_dir) if is_root() else None
         out_dir = Path(comm.bcast(str(out_dir) if out_dir else None, root=0))
-    result = run_case(case, particles=args.particles, seed=args.seed, deck_dir=out_dir / "lammps", comm=comm)
-    if is_root():
-        write_outputs(result, out_dir)
+    store = out_dir / CHECKPOINT_FILE
+    again = f"rve-toolkit run {args.case} --resume {out_dir}"
+
+    def report_interrupt() -> None:
+        if is_root():
+            kept = "nothing completed yet"
+            if store.exists():
+                kept = f"completed stages are in {store}; continue with: {again}"
+            print(f"rve-toolkit run: interrupted; {kept}", file=sys.stderr, flush=True)
+
+    previous_handler = None
+    if comm.Get_size() > 1:
+        # Under MPI, Ctrl-C (mpirun forwards it to every rank) is rank 0's to handle: the others
+        # ignore it, so no rank leaves the others waiting in a collective; rank 0 reports and stops
+        # all ranks as soon as its current LAMMPS command returns. Every checkpoint write is atomic
+        # (temporary name, then rename), so stopping anywhere leaves the last checkpoint whole.
+        def stop_all(signum, frame) -> None:
+            report_interrupt()
+            comm.Abort(130)
+
+        previous_handler = signal.signal(signal.SIGINT, stop_all if is_root() else signal.SIG_IGN)
+    try:
+        result = run_case(
+            case,
+            particles=args.particles,
+            seed=args.seed,
+            deck_dir=out_dir / "lammps",
+            comm=comm,
+            run_dir=out_dir,
+            resume=resume,
+        )
+        if is_root():
+            write_outputs(result, out_dir)
+    except KeyboardInterrupt:
+        report_interrupt()
+        return 130
+    except (EngineError, ConvergenceError) as exc:
+        raise type(exc)(f"{exc}; completed stages kept in {store} (continue with: {again})") from exc
+    finally:
+        if previous_handler is not None:
+            signal.signal(signal.SIGINT, previous_handler)
     d = result.to_dict()
     if args.json:
         say(json.dumps(d, allow_nan=False))
@@ -411,8 +469,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("case", help="case file (TOML) with an [image]")
     p.add_argument("--out", help="run folder (default: a new run-NNN folder in the case's output folder)")
     p.add_argument("--overwrite", action="store_true", help="replace a previous run in --out")
-    p.add_argument("--particles", type=int, help="number of disks (default: [packing] particles or 16000)")
-    p.add_argument("--seed", type=int, help="packing seed (default: [packing] seed or 1)")
+    p.add_argument(
+        "--resume",
+        nargs="?",
+        const="",
+        metavar="DIR",
+        help="continue the interrupted run in DIR (default: the case's latest run-NNN) from its last "
+        "completed stage; case, particles, seed must match",
+    )
+    p.add_argument(
+        "--particles",
+        type=int,
+        help="number of disks (default: [packing] particles or 16000; resume: the run's)",
+    )
+    p.add_argument("--seed", type=int, help="packing seed (default: [packing] seed or 1; resume: the run's)")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.set_defaults(func=cmd_run)
 

@@ -5,10 +5,17 @@
 (results.json, results.h5, report.md, packing.png, and the deck and data files that were run).
 Every stage is timed; every result carries its cost and its error (convergence residuals, DEM vs
 PSCM differences, bounds).
+
+Checkpoint and resume: given ``run_dir``, :func:`run_case` writes the run folder's results.h5 after
+every completed stage (packing, calibration, each of the six relaxations), atomically, and
+``resume=True`` continues from it (:mod:`toolkit.checkpoint` has the layout and the rules). An
+engine or convergence error names its stage ("loading, case gxy at strain -1e-04: relax.lmp:17:
+LAMMPS error in ...") and leaves the completed stages in the checkpoint.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -22,8 +29,8 @@ import numpy as np
 from . import elastic
 from .analytic import analytic_estimates
 from .case import Case
-from .errors import InputError
-from .parallel import say
+from .errors import ConvergenceError, EngineError, InputError, ToolkitError
+from .parallel import root_only, say
 
 __all__ = ["RunResult", "run_case", "write_outputs", "next_run_dir", "packing_cache_path"]
 
@@ -87,6 +94,7 @@ class RunResult:
     packing_cached: bool
     fullfield: object = None
     extra: dict = field(default_factory=dict)
+    checkpoint: object = None  # toolkit.checkpoint.RunState: what results.h5 stores for --resume
 
     def to_dict(self) -> dict:
         """``results.json`` (moduli in Pa; C as 3 lists of 3, Voigt xx yy xy, engineering shear)."""
@@ -135,6 +143,7 @@ class RunResult:
             "difference": {"dem_vs_pscm_realized": diff},
             "timing": self.timing,
             "packing_cached": self.packing_cached,
+            "resumed": list(self.extra.get("resumed", [])),
         }
         if self.fullfield is not None:
             ff = self.fullfield
@@ -197,21 +206,59 @@ def run_case(
     protocol=None,
     fullfield: bool = True,
     comm=None,
+    run_dir: Path | None = None,
+    resume: bool = False,
 ) -> RunResult:
-    """Run every stage of the method on ``case`` (all MPI ranks call it; rank 0 reports progress)."""
+    """Run every stage of the method on ``case`` (all MPI ranks call it; rank 0 reports progress).
+
+    Parameters
+    ----------
+    case : Case
+        With an [image].
+    particles, seed : int, optional
+        Override the case's [packing] (on resume: default the checkpoint's).
+    cache : path-like, optional
+        Packing and calibration cache (default ``$RVE_TOOLKIT_CACHE`` or ``~/.cache/rve-toolkit``).
+    deck_dir : path-like, optional
+        Keep the load decks and data file here.
+    protocol : LoadProtocol, optional
+    fullfield : bool
+        Also compute the FFT reference on the image.
+    comm : mpi4py communicator, optional
+    run_dir : path-like, optional
+        Run folder: after every completed stage (packing, calibration, each relaxation) rank 0
+        writes the checkpoint ``run_dir/results.h5`` atomically (:mod:`toolkit.checkpoint`).
+    resume : bool
+        Continue the run checkpointed in ``run_dir``: the case text, phase image, particles, seed
+        and protocol must match (else a one-line InputError, nothing written); completed stages are
+        read back, not rerun, and the result equals that of an uninterrupted run (relaxations to
+        round-off: each starts from the exactly restored reference).
+
+    Raises
+    ------
+    EngineError, ConvergenceError
+        A stage failed; the message starts with the stage ("loading, case gxy at strain -1e-04")
+        and quotes the failing deck line. Completed stages stay in the checkpoint.
+    """
+    from . import checkpoint as ckpt
     from .api import calibrate_case, case_phase_map
     from .calibration import cache_dir
     from .engine import mpi_comm
-    from .loading import effective_tensor
+    from .loading import LoadProtocol, effective_tensor
     from .packing import make_packing, tag_packing
     from .packing_store import load_packing, save_packing
+    from .stress import CASES
 
     comm = comm if comm is not None else mpi_comm()
     if case.image is None:
         raise InputError(
             f"{case.path.name if case.path else '<case>'}: 'run' needs an [image] (pscm takes a composition)"
         )
+    if resume and run_dir is None:
+        raise InputError("run_case: resume=True needs the run_dir of the run to continue")
     cache = Path(cache) if cache is not None else cache_dir()
+    run_dir = Path(run_dir) if run_dir is not None else None
+    protocol = protocol if protocol is not None else LoadProtocol()
     timing: dict[str, float] = {}
     t_all = time.perf_counter()
 
@@ -222,66 +269,133 @@ def run_case(
         f"[image]       {pmap.shape[1]} x {pmap.shape[0]} pixels, {len(pmap.names)} phases  {_elapsed(t_all)}"
     )
 
-    t0 = time.perf_counter()
+    # -- the checkpoint: read (resume) or start; rank 0 reads and writes, every rank gets the state
+    ckpt_path = run_dir / ckpt.CHECKPOINT_FILE if run_dir is not None else None
+    previous = root_only(lambda: ckpt.read_checkpoint(ckpt_path), comm) if resume else None
+    if previous is not None:
+        particles = previous.identity["particles"] if particles is None else particles
+        seed = previous.identity["seed"] if seed is None else seed
     spec = case.packing_spec(particles=particles, seed=seed)
-    path = packing_cache_path(spec, cache)
-    cached = path.exists()
-    if cached:
-        bonded = load_packing(path)
-        _progress(f"[packing]     {spec.n} disks from cache {path.name}  {_elapsed(t_all)}")
+    ident = ckpt.identity(case, pmap, spec, protocol, ranks=comm.Get_size())
+    if previous is not None:
+        ckpt.verify(previous.identity, ident, ckpt_path)  # same data on every rank: all raise or none
+        if previous.identity.get("ranks") != ident["ranks"]:
+            log.info("resuming a %s-rank run on %s ranks", previous.identity.get("ranks"), ident["ranks"])
+        state = previous
+        state.identity = ident
+        reused = state.stages
+        _progress(f"[resume]      {ckpt_path}: {', '.join(reused) or 'no stage'} completed")
     else:
-        _progress(f"[packing]     generating {spec.n} disks (LAMMPS, {comm.Get_size()} rank(s)) ...")
-        bonded = make_packing(spec, comm=comm, progress=_packing_progress(t_all))
-        if comm.Get_rank() == 0:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            save_packing(path, bonded)
-        comm.Barrier()
-        st = bonded.meta["stats"]
-        _progress(
-            f"[packing]     done: fraction {bonded.solid_fraction:.4f}, {st['steps']} FIRE steps  "
-            f"{_elapsed(t_all)}"
-        )
+        state = ckpt.RunState(identity=ident, case_text=case.text)
+        reused = []
+
+    def save() -> None:
+        if ckpt_path is not None:
+            root_only(lambda: _save_checkpoint(ckpt_path, state, ckpt), comm)
+
+    if run_dir is not None:
+
+        def start() -> None:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            if resume:
+                ckpt.remove_stale_temporaries(run_dir)
+            else:
+                _save_checkpoint(ckpt_path, state, ckpt)
+
+        root_only(start, comm)
+
+    t0 = time.perf_counter()
+    path = packing_cache_path(spec, cache)
+    if state.bonded is not None:
+        bonded, cached = state.bonded, state.packing_cached
+        _progress(f"[packing]     {bonded.n} disks from the checkpoint  {_elapsed(t_all)}")
+    else:
+        cached = path.exists()
+        if cached:
+            bonded = load_packing(path)
+            _progress(f"[packing]     {spec.n} disks from cache {path.name}  {_elapsed(t_all)}")
+        else:
+            _progress(f"[packing]     generating {spec.n} disks (LAMMPS, {comm.Get_size()} rank(s)) ...")
+            with _stage("packing"):
+                bonded = make_packing(spec, comm=comm, progress=_packing_progress(t_all))
+            if comm.Get_rank() == 0:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                save_packing(path, bonded)
+            comm.Barrier()
+            st = bonded.meta["stats"]
+            _progress(
+                f"[packing]     done: fraction {bonded.solid_fraction:.4f}, {st['steps']} FIRE steps  "
+                f"{_elapsed(t_all)}"
+            )
+        state.bonded, state.packing_cached = bonded, cached
+        state.timing["packing"] = time.perf_counter() - t0
+        save()
     voids = [p.name for p in case.phases if p.void]
     tagged, report = tag_packing(bonded, pmap, voids)
-    timing["packing"] = time.perf_counter() - t0
+    timing["packing"] = state.timing.get("packing", time.perf_counter() - t0)
     _progress(
         f"[tagging]     {tagged.n} disks kept ({report.removed_void} void, {report.removed_disconnected} "
         f"disconnected removed), {tagged.coordination:.2f} bonds per disk  {_elapsed(t_all)}"
     )
 
     t0 = time.perf_counter()
-    # calibration packing of the same size as this one (the response per Kr has a size effect)
-    cal = calibrate_case(
-        case, particles=min(spec.n, 16000), r_mean=float(tagged.radius.mean()), cache=cache, comm=comm
-    )
-    timing["calibration"] = time.perf_counter() - t0
+    if state.calibration is not None:
+        cal = state.calibration
+        origin = "from the checkpoint"
+    else:
+        # calibration packing of the same size as this one (the response per Kr has a size effect)
+        with _stage("calibration"):
+            cal = calibrate_case(
+                case, particles=min(spec.n, 16000), r_mean=float(tagged.radius.mean()), cache=cache, comm=comm
+            )
+        origin = "from cache" if cal.cached else "measured"
+        state.calibration = cal
+        state.timing["calibration"] = time.perf_counter() - t0
+        save()
+    timing["calibration"] = state.timing["calibration"]
     _progress(
-        f"[calibration] table {'from cache' if cal.cached else 'measured'}; reachable nu2D "
+        f"[calibration] table {origin}; reachable nu2D "
         f"[{cal.table.nu_range[0]:.3f}, {cal.table.nu_range[1]:.3f}]  {_elapsed(t_all)}"
     )
 
     t0 = time.perf_counter()
+    strains = (protocol.strain, -protocol.strain) if protocol.central else (protocol.strain,)
+    order = [(c, float(e)) for c in CASES for e in strains]
+    completed = [r for r in state.runs if (r.case, float(r.strain)) in order]
+    n_reused = len(completed)
+    if n_reused:
+        _progress(f"[loading]     {n_reused} of {len(order)} relaxations from the checkpoint")
     _progress("[loading]     three load cases at +e and -e ...")
 
     def load_progress(run, done: int, total: int) -> None:
+        state.runs.append(run)
+        save()  # before the progress line: a line seen means its relaxation is in the checkpoint
         spent = time.perf_counter() - t0
-        eta = spent / done * (total - done)
+        eta = spent / max(done - n_reused, 1) * (total - done)
         _progress(
             f"[loading]     {run.case} {run.strain:+.0e}: {run.steps} steps, stress error "
             f"{run.stress_error:.1e}; {done}/{total} ({100 * done / total:.0f}%), ETA {eta:.0f} s  "
             f"{_elapsed(t_all)}"
         )
 
-    dem = effective_tensor(
-        tagged,
-        cal.coefficients(),
-        protocol=protocol,
-        out=deck_dir,
-        comm=comm,
-        plane=case.plane,
-        progress=load_progress,
-    )
-    timing["loading"] = time.perf_counter() - t0
+    def pending() -> str:
+        done = {(r.case, float(r.strain)) for r in state.runs}
+        todo = [(c, e) for c, e in order if (c, e) not in done]
+        return f"loading, case {todo[0][0]} at strain {todo[0][1]:+.0e}" if todo else "loading"
+
+    with _stage(pending):
+        dem = effective_tensor(
+            tagged,
+            cal.coefficients(),
+            protocol=protocol,
+            out=deck_dir,
+            comm=comm,
+            plane=case.plane,
+            progress=load_progress,
+            completed=completed,
+        )
+    state.runs = list(dem.runs)
+    timing["loading"] = time.perf_counter() - t0 + sum(r.seconds for r in completed)
     steps = dem.steps()
     _progress(f"[loading]     steps {steps}  {_elapsed(t_all)}")
 
@@ -310,8 +424,43 @@ def run_case(
             ff = fullfield_phase_map(pmap, bulk, shear)
             timing["fullfield"] = time.perf_counter() - t0
             _progress(f"[fullfield]   FFT reference on the pixel image  {_elapsed(t_all)}")
+    # the cost of the result: this session's wall time plus that of the stages read back
     timing["total"] = time.perf_counter() - t_all
-    return RunResult(case, pmap, tagged, report, cal, dem, target, est_real, timing, cached, ff)
+    if previous is not None:
+        reused_seconds = sum(state.timing.get(s, 0.0) for s in ("packing", "calibration") if s in reused)
+        timing["total"] += reused_seconds + sum(r.seconds for r in completed)
+    return RunResult(
+        case,
+        pmap,
+        tagged,
+        report,
+        cal,
+        dem,
+        target,
+        est_real,
+        timing,
+        cached,
+        ff,
+        extra={"resumed": reused},
+        checkpoint=state,
+    )
+
+
+@contextlib.contextmanager
+def _stage(name):
+    """Prefix an engine or convergence error with the stage it happened in (``name`` or ``name()``)."""
+    try:
+        yield
+    except (EngineError, ConvergenceError) as exc:
+        label = name() if callable(name) else name
+        raise type(exc)(f"{label}: {exc}") from exc
+
+
+def _save_checkpoint(path: Path, state, ckpt) -> None:
+    try:
+        ckpt.save_checkpoint(path, state)
+    except OSError as exc:
+        raise ToolkitError(f"{path}: cannot write the checkpoint: {exc}") from exc
 
 
 # -- outputs --------------------------------------------------------------------------------------
@@ -326,10 +475,11 @@ def write_outputs(result: RunResult, out_dir: Path) -> dict[str, Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     d = result.to_dict()
     paths = {name: out_dir / name for name in ("results.json", "results.h5", "report.md", "packing.png")}
+    # results.h5 first: a results.json on disk means the checkpoint is complete too
+    _write_h5(paths["results.h5"], result, d, atomic_path)
     with atomic_open(paths["results.json"]) as fh:
         json.dump(d, fh, indent=2, allow_nan=False, default=_json_default)
         fh.write("\n")
-    _write_h5(paths["results.h5"], result, d, atomic_path)
     with atomic_open(paths["report.md"]) as fh:
         fh.write(render_report(d))
     render_packing(result.packing, paths["packing.png"], phase_map=result.phase_map)
@@ -348,15 +498,20 @@ def _write_h5(path: Path, result: RunResult, d: dict, atomic_path) -> None:
     import h5py
 
     from . import __version__
+    from .checkpoint import write_state
     from .engine import _dist_version
 
     p = result.packing
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
-        h5.attrs["units"] = "SI: m, Pa (2D moduli per unit thickness)"
-        h5.attrs["toolkit_version"] = __version__
-        h5.attrs["lammps_version"] = _dist_version("lammps")
-        h5.attrs["case_text"] = result.case.text
-        h5.attrs["seed"] = int(p.meta.get("seed", -1))
+        if result.checkpoint is not None:  # the completed run stays a valid checkpoint (--resume)
+            write_state(h5, result.checkpoint, status="complete")
+        else:
+            h5.attrs["status"] = "complete"
+            h5.attrs["units"] = "SI: m, Pa (2D moduli per unit thickness)"
+            h5.attrs["toolkit_version"] = __version__
+            h5.attrs["lammps_version"] = _dist_version("lammps")
+            h5.attrs["case_text"] = result.case.text
+            h5.attrs["seed"] = int(p.meta.get("seed", -1))
         h5.attrs["results_json"] = json.dumps(d, default=_json_default)
         g = h5.create_group("packing")
         for name in ("x", "y", "radius", "phase", "bonds"):
