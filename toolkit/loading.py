@@ -49,9 +49,10 @@ Protocol (why a relaxation takes ~100 steps)
   windows follow the slowest decay, not the faster, underdamped modes that oscillate on a 30-step
   window; (2) the damping is lowered to critical for the tail when the tail is an overdamped,
   monotone decay (rate from d2/d1; never below 0.1 x the initial damping). With fixed 30-step
-  windows a 1000:1 contrast (2000 disks) stopped with 1-4 % error in C (the oscillating modes made
-  d2 small at the wrong time); staged, within 1.5e-4 of an exact sparse static solve of the same
-  network, at 1.9 x the steps of the early stop; 25 % pores: 0.8 x the steps, error 1.9e-4 -> 2e-5.
+  windows a 1000:1 contrast (2000 disks, two seeds) stopped with 0.7-4 % error in C (the
+  oscillating modes made d2 small at the wrong time); staged, within 2.5e-4 of an exact sparse
+  static solve of the same network, at 0.95-1.9 x the steps of the early stop. 25 % pores: 0.8-1.1
+  x the steps, error 1.9-2.5e-4 -> 0.2-2e-4; cases converging within 20 checks are unchanged.
   Defaults (tol 3e-4, force_tol 1e-2) gave 0.7e-4-2.7e-4 error in C at stop on 4k-16k packs
   with Ks/Kr 0.1-1, Kb > 0 and phase contrasts 0.1-30. Angles below ~1e-8 rad are noise in
   bpm/rotational (acos); the residual floor is ~2e-5 at e = 1e-4 on random packs and ~1e-3 on
