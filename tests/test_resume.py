@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import h5py
 import numpy as np
@@ -100,19 +101,13 @@ def counted(monkeypatch):
     import toolkit.loading as loading
 
     real = loading.relax_case
+    counter = SimpleNamespace(calls=[], stop_at=None)
 
-    class Counter:
-        calls: list = []
-        stop_at: int | None = None
-
-    counter = Counter()
-    counter.calls = []
-
-    def relax(engine, folder, case, strain, protocol):
+    def relax(engine, folder, case, strain, *args, **kwargs):
         counter.calls.append((case, strain))
         if counter.stop_at is not None and len(counter.calls) == counter.stop_at:
             raise KeyboardInterrupt
-        return real(engine, folder, case, strain, protocol)
+        return real(engine, folder, case, strain, *args, **kwargs)
 
     monkeypatch.setattr(loading, "relax_case", relax)
     return counter
