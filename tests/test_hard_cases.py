@@ -243,7 +243,7 @@ def test_equal_shear_moduli_follow_hill(hill_result):
 
     Tolerances (the issue's): the sample-to-sample scatter of the network (~1-2 %) plus the
     interface bonds (see the next test); relaxation error is < 1e-3. Measured: k -1.5 %,
-    anisotropy < 1 %. The test can fail: Voigt and Reuss differ from Hill by +18 % and -8 % here.
+    anisotropy < 1 %. The test can fail: Voigt and Reuss differ from Hill by +19 % and -7 % here.
     """
     result = hill_result
     check_sound(result)
