@@ -44,6 +44,8 @@ def under_mpi() -> bool:
 def root_only(fn, comm=None):
     """``fn()`` evaluated on rank 0 only; every rank gets its value (or raises its exception).
 
+    Collective: every rank of the communicator must call it, in the same order.
+
     For reading inputs once (a case file, a phase image) and sharing them: ranks never read the
     same file side by side, and a bad input raises the same error on every rank. Without MPI (and
     no ``comm``) it is just ``fn()``.

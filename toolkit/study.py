@@ -425,10 +425,10 @@ def _fullfield_reference(case: Case, comm, report) -> dict:
     from .api import case_phase_map
     from .fullfield import fullfield_phase_map
 
+    pmap = case_phase_map(case)  # collective: rank 0 reads the image and broadcasts it
     d = None
     if comm.Get_rank() == 0:
         t0 = time.perf_counter()
-        pmap = case_phase_map(case)
         bulk, shear = case.moduli_2d()
         result = fullfield_phase_map(pmap, bulk, shear, plane=case.plane)  # as run_case computes it
         d = result.to_dict()
