@@ -242,8 +242,9 @@ def test_equal_shear_moduli_follow_hill(hill_result):
     """Hill's theorem makes k exact for any geometry: within 3 %, and C isotropic within 3 %.
 
     Tolerances (the issue's): the sample-to-sample scatter of the network (~1-2 %) plus the
-    interface bonds (see the next test); relaxation error is < 1e-3. Measured: k -1.5 %,
-    anisotropy < 1 %. The test can fail: Voigt and Reuss differ from Hill by +19 % and -7 % here.
+    interface bonds (see the next test); relaxation error is < 1e-3. Measured: k -0.6 %
+    (-1.5 % with the component-wise series rule for interface bonds), anisotropy 0.8 %.
+    The test can fail: Voigt and Reuss differ from Hill by +19 % and -7 % here.
     """
     result = hill_result
     check_sound(result)
@@ -259,14 +260,13 @@ def test_equal_shear_moduli_follow_hill(hill_result):
     assert abs(voigt / exact - 1) > 0.1 and abs(reuss / exact - 1) > 0.05  # the check discriminates
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="series rule per bond component: a bond between phases of equal mu but different Ks/Kr "
-    "is softer in shear than either phase (mu_eff 5 % low at 2000 disks); calibrating the pair bond "
-    "to the harmonic-mean moduli instead gave -1 % on the same packing (exact static solve)",
-)
 def test_equal_shear_moduli_keep_the_shear_modulus(hill_result):
-    """With equal shear moduli both HS shear bounds collapse to mu: the DEM must give mu within 3 %."""
+    """With equal shear moduli both HS shear bounds collapse to mu: the DEM must give mu within 3 %.
+
+    This holds because interface bonds are calibrated to the series moduli of their two phases
+    (toolkit.calibration, "Interface bonds"): with the series rule applied per bond component
+    instead, mu came out 5.2 % low on this packing.
+    """
     _, mu_dem = hill_result.dem.isotropic
     b = hill_result.pscm_realized.bounds
     assert b["hs_lower"][1] == pytest.approx(HILL_MU) and b["hs_upper"][1] == pytest.approx(HILL_MU)

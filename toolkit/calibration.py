@@ -25,7 +25,21 @@ least-squares log sense (geometric mean of the k and mu ratios), and the result 
 ``reachable = False``. The *realized* moduli (what the DEM represents) are reported per phase so that
 PSCM can be run like for like.
 
-Mixed-phase bonds use the series rule of :mod:`toolkit.coefficients`.
+Interface bonds
+---------------
+A bond between disks of phases a and b stands for the material between the two centres, half a
+and half b. That region is calibrated like a phase of its own, with the moduli of its two halves
+in series (Reuss): ``k_ab = 2 k_a k_b / (k_a + k_b)``, ``mu_ab = 2 mu_a mu_b / (mu_a + mu_b)`` of the
+two phases' realized moduli, mapped through the same table (:meth:`Calibration.coefficients` puts
+them in as pair overrides). Its ``nu2D`` lies between the two phases' (``k_ab / mu_ab`` is a
+weighted harmonic mean of ``k_a / mu_a`` and ``k_b / mu_b``), so it is reachable when they are, and
+two phases with equal shear moduli get interface bonds with that same shear modulus. The series
+rule applied to each bond component (:func:`toolkit.coefficients.series`) agrees with this when
+the two phases have the same Poisson ratio (the map from moduli to coefficients is then a common
+scale) but not otherwise: ``Ks / Kr`` is a non-linear function of ``nu2D``, and the component-wise
+harmonic mean of two calibrated bonds is softer in shear than either phase (measured: mu 5 % below
+the common value of two phases with equal mu and k 13 vs 36 GPa; -1 % with the rule above, the
+remainder being the packing's own scatter; ``tests/test_hard_cases.py``).
 """
 
 from __future__ import annotations
@@ -220,8 +234,20 @@ class Calibration:
     voids: tuple[str, ...] = field(default_factory=tuple)
 
     def coefficients(self) -> Coefficients:
-        """As input to :func:`toolkit.loading.effective_tensor` (series rule for mixed bonds)."""
-        return Coefficients({n: p.coefficients for n, p in self.phases.items()}, source="calibration")
+        """As input to :func:`toolkit.loading.effective_tensor`: every phase, and every pair of phases
+        as a pair override calibrated to the series (Reuss) moduli of the two (module notes)."""
+        names = list(self.phases)
+        pairs = {}
+        for i, a in enumerate(names):
+            for b in names[i + 1 :]:
+                pairs[(a, b)] = self.interface(a, b).coefficients
+        return Coefficients({n: p.coefficients for n, p in self.phases.items()}, pairs, source="calibration")
+
+    def interface(self, a: str, b: str) -> PhaseCalibration:
+        """Calibration of the bonds between phases ``a`` and ``b`` (series moduli of their realized ones)."""
+        (ka, ma), (kb, mb) = self.phases[a].realized, self.phases[b].realized
+        k, mu = 2 * ka * kb / (ka + kb), 2 * ma * mb / (ma + mb)
+        return calibrate_phase(f"{a}|{b}", k, mu, self.table, self.r_mean)
 
     def realized(self) -> dict[str, tuple[float, float]]:
         return {n: p.realized for n, p in self.phases.items()}
@@ -245,9 +271,13 @@ class Calibration:
             "# per unit thickness: Kr, Ks in N/m, Kb in N m/rad",
             f"# plane {self.plane}; Kb = {self.table.kb_ratio:.6g} Kr r_mean^2, r_mean = {self.r_mean!r} m",
         ]
-        for name, p in self.phases.items():
-            c = p.coefficients
+        coefficients = self.coefficients()
+        for name, c in coefficients.phases.items():
             lines += ["", f"[coefficients.{name}]", f"Kr = {c.Kr!r}", f"Ks = {c.Ks!r}", f"Kb = {c.Kb!r}"]
+        if coefficients.overrides:
+            lines += ["", "# bonds between phases: calibrated to the series (Reuss) moduli of the two phases"]
+        for (a, b), c in coefficients.overrides.items():
+            lines += ["", f"[pairs.{a}.{b}]", f"Kr = {c.Kr!r}", f"Ks = {c.Ks!r}", f"Kb = {c.Kb!r}"]
         return "\n".join(lines) + "\n"
 
 
