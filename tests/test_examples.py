@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from conftest import EXAMPLES
 
@@ -39,3 +40,33 @@ def test_kerogen_loop_softens_monotonically_with_kerogen(tmp_path):
             assert high[method][key] < 0.9 * low[method][key], (method, key)
     assert high["pscm_realized"]["E"] < 0.9 * low["pscm_realized"]["E"]
     assert len(proc.stdout.strip().splitlines()) == 4  # header, two rows, "wrote ..."
+
+
+@pytest.mark.mpi
+@pytest.mark.lammps
+def test_mpirun_example_gives_the_serial_tensor_on_two_ranks(tmp_path):
+    """examples/mpirun/run_two_ranks.sh: 1 and 2 ranks on the same cached packing agree to 2 x tol.
+
+    Each relaxation stops when its estimated remaining stress change is below tol = 3e-4, so two
+    converged answers differ by less than 2 tol (the script's own check, exit status 1 otherwise);
+    the test also re-reads both results.json files and checks that only the DEM run differs.
+    """
+    env = dict(
+        os.environ, VENV=sys.prefix, OUT=str(tmp_path / "out"), RVE_TOOLKIT_CACHE=str(tmp_path / "cache")
+    )
+    script = EXAMPLES / "mpirun" / "run_two_ranks.sh"
+    proc = subprocess.run(
+        ["bash", str(script), str(EXAMPLES / "two_phase" / "case.toml"), "800"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=900,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    one, two = (json.loads((tmp_path / "out" / f"{n}.json").read_text()) for n in ("serial", "two_ranks"))
+    assert one["n_particles"] == two["n_particles"] and one["n_bonds"] == two["n_bonds"]
+    C1, C2 = (np.array(d["dem"]["C"]) for d in (one, two))
+    assert np.abs(C1 - C2).max() / np.abs(C1).max() < 6e-4
+    assert np.allclose(one["fullfield"]["C"], two["fullfield"]["C"], rtol=1e-12, atol=0)
+    assert (tmp_path / "out" / "two_ranks" / "report.md").exists()

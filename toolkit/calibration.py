@@ -82,7 +82,7 @@ KS_GRID = (0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.0)
 #: Kb / (Kr r_mean^2) of a parallel bond of width 2 r_mean (see module notes).
 KB_RATIO = 1.0 / 3.0
 #: calibration format / protocol version, part of the cache key
-TABLE_VERSION = 1
+TABLE_VERSION = 2  # 2: staged stop criterion of relax.lmp
 
 
 class ReachabilityWarning(ToolkitWarning):

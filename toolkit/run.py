@@ -66,14 +66,18 @@ def _packing_progress(t_all: float):
 
 
 def packing_cache_path(spec, folder: Path) -> Path:
-    """Cached bonded (untagged) packing for ``spec``: same parameters, same file."""
+    """Cached bonded (untagged) packing for ``spec``: same parameters, same file.
+
+    The rank count is not part of the key: a packing generated on P ranks is deterministic for
+    that P, and one generated on other P is an equally valid sample of the same statistics (a
+    different trajectory of the same protocol). Reusing it whatever the rank count is what makes
+    runs on 1 and on P ranks of the same cached packing agree to the load tolerance.
+    """
     from . import __version__
-    from .engine import mpi_comm
 
     key = dict(vars(spec))
     key["size"] = list(spec.size)
     key["toolkit"] = __version__
-    key["ranks"] = mpi_comm().Get_size()  # deterministic for a given rank count
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     return folder / f"packing-{digest}.h5"
 
