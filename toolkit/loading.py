@@ -454,6 +454,7 @@ def write_run_folder(
     )
     (folder / "load.lmp").write_text(deck)
     (folder / "relax.lmp").write_text(decks.template_path("relax").read_text())
+    (folder / "relax_stage.lmp").write_text(decks.template_path("relax_stage").read_text())
     lines = [
         "#!/bin/sh",
         "# the relaxations toolkit.loading ran, with the wheel's lmp executable",
@@ -481,7 +482,12 @@ def setup_engine(engine, folder: str | os.PathLike) -> float:
     t0 = time.perf_counter()
     engine.run_deck(
         folder / "load.lmp",
-        variables={"data": folder / "packing.data", "system": folder / "system.lmp", "relax": "no"},
+        variables={
+            "data": folder / "packing.data",
+            "system": folder / "system.lmp",
+            "stage_file": folder / "relax_stage.lmp",
+            "relax": "no",
+        },
     )
     engine.comm.Barrier()
     return time.perf_counter() - t0
