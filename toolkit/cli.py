@@ -165,17 +165,23 @@ def cmd_calibrate(args) -> int:
         return 0
     lo, hi = d["nu_range"]
     origin = "from cache" if cal.cached else "measured"
-    say(f"plane {cal.plane}; reachable 2D Poisson ratio [{lo:.3f}, {hi:.3f}]; table {origin} "
-        f"({cal.table.seconds:.1f} s to measure)")
-    say(f"{'phase':<12} {'k GPa':>8} {'mu GPa':>8} {'nu2D':>6} | {'Kr N/m':>10} {'Ks/Kr':>6} {'Kb N m':>10} "
+    say(
+        f"plane {cal.plane}; reachable 2D Poisson ratio [{lo:.3f}, {hi:.3f}]; table {origin} "
+        f"({cal.table.seconds:.1f} s to measure)"
+    )
+    say(
+        f"{'phase':<12} {'k GPa':>8} {'mu GPa':>8} {'nu2D':>6} | {'Kr N/m':>10} {'Ks/Kr':>6} {'Kb N m':>10} "
         "| "
-        f"{'k GPa':>8} {'mu GPa':>8} {'nu2D':>6} {'err k':>7} {'err mu':>7} reachable")
+        f"{'k GPa':>8} {'mu GPa':>8} {'nu2D':>6} {'err k':>7} {'err mu':>7} reachable"
+    )
     for name, p in d["phases"].items():
         t, c, r, e = p["target"], p["coefficients"], p["realized"], p["error"]
-        say(f"{name:<12} {t['k'] / 1e9:8.3f} {t['mu'] / 1e9:8.3f} {t['nu2d']:6.3f} | {c['Kr']:10.4g} "
+        say(
+            f"{name:<12} {t['k'] / 1e9:8.3f} {t['mu'] / 1e9:8.3f} {t['nu2d']:6.3f} | {c['Kr']:10.4g} "
             f"{c['Ks'] / c['Kr']:6.3f} {c['Kb']:10.4g} | {r['k'] / 1e9:8.3f} {r['mu'] / 1e9:8.3f} "
             f"{r['nu2d']:6.3f} {100 * e['k']:6.2f}% {100 * e['mu']:6.2f}% "
-            f"{'yes' if p['reachable'] else 'NO (clamped)'}")
+            f"{'yes' if p['reachable'] else 'NO (clamped)'}"
+        )
     if is_root():
         say(f"wrote {out_dir / 'coefficients.toml'}")
     return 0
@@ -383,6 +389,7 @@ def format_estimates(title: str, est) -> str:
     lines.append(
         f"{'Mori-Tanaka':<16} {_gpa(est.mori_tanaka[0])} {_gpa(est.mori_tanaka[1])}  (matrix {est.matrix})"
     )
+
     def num(x, scale=1.0):
         return "n/a" if x is None else f"{x / scale:.4f}"
 
