@@ -91,6 +91,55 @@ def test_voids_are_skipped_and_coefficients_toml_feeds_load():
     json.dumps(cal.to_dict())  # the --json form is plain JSON
 
 
+def test_interface_bonds_are_calibrated_to_the_series_moduli_of_their_phases():
+    """Bonds between phases: the table's mapping of the Reuss (series) moduli of the two phases.
+
+    Exact properties of the rule, on the synthetic table: (1) equal Poisson ratios give the
+    component-wise series of the two bonds (the mapping is then a common scale); (2) equal shear
+    moduli give an interface with that same mu (realized to the root tolerance), its nu2D between
+    the two phases'; (3) two phases clamped at the same end of the range give an interface at that
+    end, without a warning of its own;
+    (4) coefficients_toml writes the pairs so that `load --coefficients` uses the same bonds.
+    """
+    from toolkit.coefficients import series
+
+    table = synthetic_table()
+    lo, hi = table.nu_range
+    nu = 0.5 * (lo + hi)
+    r = (1 + nu) / (1 - nu)  # k / mu at that nu2D
+    cal = calibrate(["a", "b"], [20e9 * r, 60e9 * r], [20e9, 60e9], table, r_mean=1e-4, plane="strain")
+    pair = cal.coefficients().pair("a", "b")
+    assert pair.as_tuple() == pytest.approx(
+        series(cal.phases["a"].coefficients, cal.phases["b"].coefficients).as_tuple(), rel=1e-9
+    )
+
+    mu = 20e9
+    ka, kb = (
+        mu * (1 + lo + 0.1 * (hi - lo)) / (1 - lo - 0.1 * (hi - lo)),
+        mu * (1 + hi - 0.1) / (1 - hi + 0.1),
+    )
+    cal = calibrate(["a", "b"], [ka, kb], [mu, mu], table, r_mean=1e-4, plane="strain")
+    iface = cal.interface("a", "b")
+    assert iface.reachable and iface.realized[1] == pytest.approx(mu, rel=1e-10)
+    nus = [(k - m) / (k + m) for k, m in (cal.phases["a"].realized, iface.realized, cal.phases["b"].realized)]
+    assert nus[0] < nus[1] < nus[2]
+    # the component-wise series rule would be softer in shear than both phases here
+    soft = series(cal.phases["a"].coefficients, cal.phases["b"].coefficients)
+    assert soft.Ks < cal.coefficients().pair("a", "b").Ks
+
+    k_high = 30e9 * (1 + 0.95) / (1 - 0.95)  # nu2D 0.95 > hi: both clamped to the same end
+    with pytest.warns(ReachabilityWarning):
+        cal = calibrate(["a", "b"], [k_high, 2 * k_high], [30e9, 60e9], table, r_mean=1e-4, plane="strain")
+    cal.coefficients()  # warnings are errors in this suite: none for the interface
+    rk, rm = cal.interface("a", "b").realized
+    assert (rk - rm) / (rk + rm) == pytest.approx(hi, rel=1e-9)
+
+    coeffs = parse_coefficients(tomllib.loads(cal.coefficients_toml()))
+    assert coeffs.pair("a", "b").as_tuple() == pytest.approx(
+        cal.coefficients().pair("a", "b").as_tuple(), rel=1e-15
+    )
+
+
 def test_table_cache_round_trip(tmp_path):
     table = synthetic_table()
     save_table(tmp_path / "t.h5", table)

@@ -247,7 +247,9 @@ class Calibration:
         """Calibration of the bonds between phases ``a`` and ``b`` (series moduli of their realized ones)."""
         (ka, ma), (kb, mb) = self.phases[a].realized, self.phases[b].realized
         k, mu = 2 * ka * kb / (ka + kb), 2 * ma * mb / (ma + mb)
-        return calibrate_phase(f"{a}|{b}", k, mu, self.table, self.r_mean)
+        with warnings.catch_warnings():  # its nu2D lies between two realized ones: any clamp is round-off
+            warnings.simplefilter("ignore", ReachabilityWarning)
+            return calibrate_phase(f"{a}|{b}", k, mu, self.table, self.r_mean)
 
     def realized(self) -> dict[str, tuple[float, float]]:
         return {n: p.realized for n, p in self.phases.items()}
