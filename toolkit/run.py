@@ -419,15 +419,13 @@ def run_case(
 
     ff = None
     if fullfield:
-        try:
-            from .fullfield import fullfield_phase_map
-        except ImportError:  # pragma: no cover - the module ships with the toolkit
-            fullfield_phase_map = None
-        if fullfield_phase_map is not None:
-            t0 = time.perf_counter()
-            ff = fullfield_phase_map(pmap, bulk, shear)
-            timing["fullfield"] = time.perf_counter() - t0
-            _progress(f"[fullfield]   FFT reference on the pixel image  {_elapsed(t_all)}")
+        from .fullfield import fullfield_phase_map
+
+        t0 = time.perf_counter()
+        # one rank solves the image, the others receive it (the same answer, computed once)
+        ff = root_only(lambda: fullfield_phase_map(pmap, bulk, shear), comm)
+        timing["fullfield"] = time.perf_counter() - t0
+        _progress(f"[fullfield]   FFT reference on the pixel image  {_elapsed(t_all)}")
     # the cost of the result: this session's wall time plus that of the stages read back
     timing["total"] = time.perf_counter() - t_all
     if previous is not None:
