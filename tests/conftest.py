@@ -51,3 +51,28 @@ def cli_subprocess(tmp_path):
         )
 
     return run
+
+
+def run_mpi_script(
+    text: str, folder: Path, ranks: int = 2, timeout: float = 600
+) -> subprocess.CompletedProcess:
+    """Run the Python source ``text`` under ``mpirun -np ranks`` in ``folder``; fail with its stderr."""
+    script = folder / "mpi_script.py"
+    script.write_text(text)
+    mpirun = mpirun_path()
+    if mpirun is None:
+        pytest.fail("mpirun not found: the mpich wheel should provide it beside python")
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
+    proc = subprocess.run(
+        [mpirun, "-np", str(ranks), sys.executable, str(script)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=folder,
+        env=env,
+    )
+    if proc.returncode != 0:
+        pytest.fail(
+            f"mpirun -np {ranks} failed ({proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
+        )
+    return proc

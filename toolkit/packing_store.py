@@ -47,6 +47,12 @@ class Packing:
     phase_names : tuple of str
     meta : dict
         Generation parameters and statistics (JSON-serialisable values).
+    part : toolkit.blocks.Part or None
+        None: the whole packing. Otherwise this rank's block of a packing distributed over MPI
+        ranks (:mod:`toolkit.blocks`): the arrays hold rows ``part.offset ..`` of the global
+        order, and ``bonds`` hold global indices, the first one a row of this block. ``n`` and
+        the whole-packing properties are totals over all ranks either way; ``rows`` is the number
+        of rows held here.
     """
 
     x: np.ndarray
@@ -57,6 +63,7 @@ class Packing:
     phase: np.ndarray | None = None
     phase_names: tuple[str, ...] = ()
     meta: dict = field(default_factory=dict)
+    part: object = None
 
     def __post_init__(self):
         n = len(self.x)
@@ -66,13 +73,39 @@ class Packing:
         if self.phase is None:
             object.__setattr__(self, "phase", np.full(n, -1, np.int32))
         bonds = np.asarray(self.bonds, np.int64).reshape(-1, 2)
-        if bonds.size and (bonds.min() < 0 or bonds.max() >= n):
+        total, lo = (n, 0) if self.part is None else (self.part.total, self.part.offset)
+        if bonds.size and (bonds.min() < 0 or bonds.max() >= total):
             raise ValueError("Packing: bond index out of range")
+        if self.part is not None and bonds.size and (bonds[:, 0].min() < lo or bonds[:, 0].max() >= lo + n):
+            raise ValueError("Packing: a bond's first disk is not a row of this rank's block")
         object.__setattr__(self, "bonds", bonds)
 
     @property
     def n(self) -> int:
+        """Disks in the whole packing (on all ranks)."""
+        return len(self.x) if self.part is None else self.part.total
+
+    @property
+    def rows(self) -> int:
+        """Disks held by this rank (``n`` for a whole packing)."""
         return len(self.x)
+
+    @property
+    def n_bonds(self) -> int:
+        """Bonds in the whole packing."""
+        return len(self.bonds) if self.part is None else self.part.bonds_total
+
+    @property
+    def mean_radius(self) -> float:
+        if self.part is None:
+            return float(np.mean(self.radius)) if len(self.radius) else 0.0
+        return self.part.radius_sum / self.part.total if self.part.total else 0.0
+
+    @property
+    def max_radius(self) -> float:
+        if self.part is None:
+            return float(np.max(self.radius, initial=0.0))
+        return self.part.radius_max
 
     @property
     def lengths(self) -> tuple[float, float]:
@@ -85,18 +118,31 @@ class Packing:
 
     @property
     def solid_fraction(self) -> float:
-        return float(np.pi * np.sum(self.radius**2) / self.area)
+        sq = float(np.sum(self.radius**2)) if self.part is None else self.part.radius_sq_sum
+        return float(np.pi * sq / self.area)
 
     @property
     def coordination(self) -> float:
         """Mean bonds per disk."""
-        return 2.0 * len(self.bonds) / self.n if self.n else 0.0
+        return 2.0 * self.n_bonds / self.n if self.n else 0.0
 
     def bonds_per_disk(self) -> np.ndarray:
+        """Bonds of every disk (whole packings; :func:`toolkit.blocks.degrees` for a block)."""
+        self._whole("bonds_per_disk")
         return np.bincount(self.bonds.ravel(), minlength=self.n)
 
+    def _whole(self, what: str) -> None:
+        if self.part is not None:
+            raise ValueError(
+                f"Packing.{what} needs the whole packing; this is one rank's block (toolkit.blocks)"
+            )
+
     def subset(self, keep: np.ndarray) -> Packing:
-        """The packing restricted to disks where ``keep`` is true; bonds renumbered, others dropped."""
+        """The packing restricted to disks where ``keep`` is true; bonds renumbered, others dropped.
+
+        Whole packings; :func:`toolkit.blocks.subset` for a block.
+        """
+        self._whole("subset")
         keep = np.asarray(keep, bool)
         new_index = np.full(self.n, -1, np.int64)
         new_index[keep] = np.arange(int(keep.sum()))
