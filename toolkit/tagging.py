@@ -11,33 +11,145 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import blocks
 from .errors import InputError
 from .packing_store import Packing
 
-__all__ = ["tag_packing", "TagReport", "network_stats"]
+__all__ = ["tag_packing", "TagReport", "network_stats", "largest_cluster"]
 
 
 def network_stats(packing: Packing, comm=None) -> dict:
-    """Coordination, rattler fraction (< 2 bonds) and fraction outside the largest cluster."""
+    """Coordination, rattler fraction (< 2 bonds) and fraction outside the largest cluster.
+
+    Parameters
+    ----------
+    packing : Packing
+        Whole, or this rank's block of a distributed packing (:mod:`toolkit.blocks`).
+    comm : mpi4py communicator or None
+        Needed for a distributed packing (collective then); ignored for a whole one.
+
+    Returns
+    -------
+    dict
+        ``coordination`` (mean bonds per disk), ``rattlers`` and ``disconnected`` (fractions of
+        all disks), the same on every rank.
+    """
     if packing.n == 0:
         return {"coordination": 0.0, "rattlers": 0.0, "disconnected": 0.0}
-    per = packing.bonds_per_disk()
+    if packing.part is None:
+        per = packing.bonds_per_disk()
+        return {
+            "coordination": float(per.mean()),
+            "rattlers": float(np.mean(per < 2)),
+            "disconnected": float(1 - largest_cluster(packing).mean()),
+        }
+    _need_comm(comm, "network_stats")
+    per = blocks.degrees(packing, comm)
+    counts = np.array([np.sum(per < 2), np.sum(largest_cluster(packing, comm))], np.int64)
+    rattlers, kept = (int(v) for v in blocks.allreduce_sum(counts, comm))
     return {
-        "coordination": float(per.mean()),
-        "rattlers": float(np.mean(per < 2)),
-        "disconnected": float(1 - _largest_cluster(packing).mean()),
+        "coordination": float(2 * packing.n_bonds / packing.n),
+        "rattlers": float(rattlers / packing.n),
+        "disconnected": float(1 - kept / packing.n),
     }
 
 
-def _largest_cluster(packing: Packing) -> np.ndarray:
-    """Mask of the disks in the largest bonded cluster."""
+def largest_cluster(packing: Packing, comm=None) -> np.ndarray:
+    """Mask of the disks (this rank's rows) in the largest bonded cluster.
+
+    Clusters of equal size: the one holding the smallest global row wins, on every rank and for
+    any number of ranks (the whole-packing labelling's choice too).
+
+    Distributed packings (collective): components of the bonds with both ends on this rank are
+    found locally; each is named by its smallest global row. Only the bonds that cross ranks go
+    further: rank 0 receives the distinct (name, name) pairs they join, with the component sizes,
+    merges them, picks the winner and sends each rank the names of its components that belong to
+    it. That traffic grows with the rank boundaries when rows are spatially ordered (each rank a
+    compact region); for any other order the result is the same, only the traffic is larger.
+    """
+    if packing.part is None:
+        n, b = packing.n, packing.bonds
+        labels = _components(n, b)
+        return labels == np.argmax(np.bincount(labels))
+    _need_comm(comm, "largest_cluster")
+    rows, lo = packing.rows, packing.part.offset
+    b = packing.bonds
+    inside = b[:, 1] < lo + rows
+    local = _components(rows, b[inside] - lo)
+    # name of each local component: its smallest global row (labels come in order of first row)
+    _, first = np.unique(local, return_index=True)
+    sizes = np.bincount(local)
+    name, size = first[local] + lo, sizes[local]
+    cross = b[~inside]
+    there = blocks.fetch(comm, packing, np.column_stack([name, size]), cross[:, 1])
+    here = np.column_stack([name[cross[:, 0] - lo], size[cross[:, 0] - lo]])
+    edges = np.unique(np.column_stack([here[:, 0], there[:, 0], here[:, 1], there[:, 1]]), axis=0)
+    # this rank's best component as (size, -name), largest wins; one that crosses ranks may be
+    # among them, but its merged cluster is larger, so it never wins in place of that cluster
+    best = (0, 0)
+    if len(sizes):
+        k = np.lexsort((first, -sizes))[0]
+        best = (int(sizes[k]), -int(first[k] + lo))
+    gathered = comm.gather((edges, best), root=0)
+    mine = None
+    if comm.Get_rank() == 0:
+        per_rank = _resolve([g[0] for g in gathered], [g[1] for g in gathered], packing.part.offsets)
+        mine = comm.scatter(per_rank, root=0)
+    else:
+        mine = comm.scatter(None, root=0)
+    return np.isin(name, mine)
+
+
+def _components(n: int, bonds: np.ndarray) -> np.ndarray:
+    """Connected-component label of each of ``n`` nodes (labels in order of the smallest node)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    n, b = packing.n, packing.bonds
-    graph = coo_matrix((np.ones(len(b)), (b[:, 0], b[:, 1])), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
-    return labels == np.argmax(np.bincount(labels))
+    if n == 0:
+        return np.zeros(0, np.int64)
+    graph = coo_matrix((np.ones(len(bonds)), (bonds[:, 0], bonds[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _resolve(edges: list, best: list, offsets) -> list:
+    """On rank 0: merge the crossing components, pick the winner, its component names per rank.
+
+    ``edges[k]`` rows are (name a, name b, size a, size b) from rank k; ``best[k]`` is rank k's
+    largest local component as (size, -name).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    e = np.concatenate([np.asarray(x, np.int64).reshape(-1, 4) for x in edges])
+    names, index = np.unique(e[:, :2], return_inverse=True)
+    index = index.reshape(-1, 2)
+    size = np.zeros(len(names), np.int64)
+    size[index[:, 0]], size[index[:, 1]] = e[:, 2], e[:, 3]
+    winner = max(best)
+    members = np.zeros(0, np.int64)
+    if len(names):
+        m = len(names)
+        graph = coo_matrix((np.ones(len(index)), (index[:, 0], index[:, 1])), shape=(m, m))
+        _, merged = connected_components(graph, directed=False)
+        total = np.bincount(merged, size)
+        # names are sorted and labels come in order of first node: first member = smallest name
+        lowest = names[np.unique(merged, return_index=True)[1]]
+        k = np.lexsort((lowest, -total))[0]
+        if (int(total[k]), -int(lowest[k])) > winner:
+            members = names[merged == k]
+            winner = None
+    if winner is not None:
+        members = np.array([-winner[1]], np.int64)
+    owner = blocks.owner_of(members, offsets)
+    return [members[owner == r] for r in range(len(offsets) - 1)]
+
+
+def _need_comm(comm, what: str) -> None:
+    if comm is None:
+        raise ValueError(f"{what}: a distributed packing (part set) needs its communicator (comm)")
+
+
+_largest_cluster = largest_cluster
 
 
 @dataclass(frozen=True)
