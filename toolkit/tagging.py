@@ -164,7 +164,7 @@ class TagReport:
 
 
 def tag_packing(
-    packing: Packing, phase_map, void: tuple[str, ...] | list[str] = ()
+    packing: Packing, phase_map, void: tuple[str, ...] | list[str] = (), comm=None
 ) -> tuple[Packing, TagReport]:
     """Phase of the pixel under each disk centre; void disks and disconnected disks removed.
 
@@ -174,20 +174,28 @@ def tag_packing(
         Bonded packing whose box coincides with the phase map's sample (corners at the origin).
     phase_map : toolkit.images.PhaseMap
     void : names of void phases (disks there are deleted with their bonds).
+    comm : mpi4py communicator or None
+        Needed when ``packing`` is distributed (:mod:`toolkit.blocks`; collective then: every
+        rank holds the whole phase map, tags its own rows and gets its block of the result).
+        Ignored for a whole packing.
 
     Returns
     -------
     (Packing, TagReport)
         The tagged packing (``phase`` indices into its ``phase_names``: the phase map's names
-        without the void phases) and the report (fractions over all phases, voids included).
+        without the void phases; distributed like ``packing``) and the report (fractions over all
+        phases, voids included; counts over all ranks, the same on every rank).
 
     Raises
     ------
     InputError
-        When no solid disk remains (a pore phase covering everything).
+        When no solid disk remains (a pore phase covering everything); on every rank.
     """
     from .images import phase_at
 
+    whole = packing.part is None
+    if not whole:
+        _need_comm(comm, "tag_packing")
     names = tuple(phase_map.names)
     unknown = [v for v in void if v not in names]
     if unknown:
@@ -202,24 +210,32 @@ def tag_packing(
     tagged = replace(packing, phase=phase, phase_names=names)
     area = np.pi * packing.radius**2
     per_phase = np.bincount(phase, weights=area, minlength=len(names))
-    particle_fractions = {n: float(a / area.sum()) for n, a in zip(names, per_phase, strict=True)}
+    area_sum = area.sum()
     void_idx = [names.index(v) for v in void]
     solid = ~np.isin(phase, void_idx)
-    if not solid.any():
+    n_void = int((~solid).sum())
+    if not whole:
+        sums = blocks.allreduce_sum(np.append(per_phase, area_sum), comm)
+        per_phase, area_sum = sums[:-1], sums[-1]
+        n_void = int(blocks.allreduce_sum(n_void, comm))
+    particle_fractions = {n: float(a / area_sum) for n, a in zip(names, per_phase, strict=True)}
+    if n_void == packing.n:
         raise InputError("tagging: void phases cover every disk; nothing solid is left to load")
-    tagged = tagged.subset(solid)
+    tagged = blocks.subset(tagged, solid, comm)
     # void phases hold no disk any more: drop them from the names so that every listed phase is solid
     solid_names = tuple(n for n in names if n not in void)
     remap = np.full(len(names), -1, np.int32)
     remap[[names.index(n) for n in solid_names]] = np.arange(len(solid_names), dtype=np.int32)
     tagged = replace(tagged, phase=remap[tagged.phase], phase_names=solid_names)
-    keep = _largest_cluster(tagged)
+    keep = largest_cluster(tagged, comm)
     removed = int((~keep).sum())
-    tagged = tagged.subset(keep)
+    if not whole:
+        removed = int(blocks.allreduce_sum(removed, comm))
+    tagged = blocks.subset(tagged, keep, comm)
     report = TagReport(
         image_fractions=dict(phase_map.fractions),
         particle_fractions=particle_fractions,
-        removed_void=int((~solid).sum()),
+        removed_void=n_void,
         removed_disconnected=removed,
         n_before=packing.n,
     )
