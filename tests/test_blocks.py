@@ -111,3 +111,49 @@ def test_exchanges_match_the_whole_packing(tmp_path, ranks):
     assert out["scatter_err"] < 1e-12
     assert out["route_count"] == whole.n
     assert sum(out["streamed"]) == whole.n and len(out["streamed"]) == ranks
+
+
+STORE_SCRIPT = r"""
+import json, sys
+import numpy as np
+from mpi4py import MPI
+sys.path.insert(0, "TESTS")
+from test_blocks import _random_packing
+from toolkit import blocks
+from toolkit.packing_store import load_packing, save_packing
+
+comm = MPI.COMM_WORLD
+whole = _random_packing()
+whole = type(whole)(x=whole.x, y=whole.y, radius=whole.radius, box=whole.box,
+                    bonds=whole.bonds[np.lexsort((whole.bonds[:, 1], whole.bonds[:, 0]))],
+                    phase=whole.phase, phase_names=whole.phase_names, meta={"seed": 3, "stats": {"a": 1.5}})
+p = blocks.distribute(whole, comm)
+save_packing("dist.h5", p, comm)
+q = load_packing("dist.h5", comm)
+rows = blocks.global_rows(q)
+ok = (np.array_equal(q.x, whole.x[rows]) and np.array_equal(q.radius, whole.radius[rows])
+      and np.array_equal(q.phase, whole.phase[rows]) and q.part is not None)
+lo, hi = q.part.offset, q.part.offset + q.rows
+mine = whole.bonds[(whole.bonds[:, 0] >= lo) & (whole.bonds[:, 0] < hi)]
+ok = ok and np.array_equal(q.bonds, mine)
+ok = comm.allreduce(int(ok), op=MPI.MIN)
+if comm.Get_rank() == 0:
+    save_packing("whole.h5", whole)
+    print(json.dumps({"ok": ok, "meta": q.meta, "names": list(q.phase_names)}))
+"""
+
+
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_store_streamed_by_blocks_equals_the_whole_file(tmp_path, ranks):
+    import h5py
+    from conftest import REPO
+
+    proc = run_mpi_script(STORE_SCRIPT.replace("TESTS", str(REPO / "tests")), tmp_path, ranks=ranks)
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["ok"] == 1
+    assert out["meta"] == {"seed": 3, "stats": {"a": 1.5}} and out["names"] == ["a", "b", "c"]
+    with h5py.File(tmp_path / "dist.h5") as a, h5py.File(tmp_path / "whole.h5") as b:
+        for name in ("x", "y", "radius", "phase", "bonds", "box"):
+            assert np.array_equal(a[name][()], b[name][()]), name
+        assert dict(a.attrs) == dict(b.attrs)
+    assert not [f for f in tmp_path.iterdir() if f.name.startswith(".")]  # no temporary left

@@ -121,13 +121,16 @@ def owner_of(index: np.ndarray, offsets) -> np.ndarray:
 def make_part(comm, x, y, radius, bonds, box, *, phase=None, phase_names=(), meta=None):
     """A packing of this rank's rows, already in global order (rank k holds block k), bonds global.
 
-    Collective. With one rank the packing is whole.
+    Bonds are sorted by (i, j) within the block, so blocks written one after the other give one
+    sorted bond list. Collective. With one rank the packing is whole (bonds as given).
     """
     from .packing_store import Packing
 
     meta = dict(meta or {})
     x, y, radius = (np.asarray(a, float) for a in (x, y, radius))
     bonds = np.asarray(bonds, np.int64).reshape(-1, 2)
+    if size_of(comm) > 1 and len(bonds):  # canonical order: blocks written in turn are sorted by (i, j)
+        bonds = bonds[np.lexsort((bonds[:, 1], bonds[:, 0]))]
     if size_of(comm) == 1:
         return Packing(
             x=x,

@@ -25,7 +25,15 @@ import numpy as np
 from .atomic import atomic_open, atomic_path
 from .errors import InputError
 
-__all__ = ["Packing", "save_packing", "load_packing", "write_data", "bond_pair_types", "FORMAT_VERSION"]
+__all__ = [
+    "Packing",
+    "save_packing",
+    "load_packing",
+    "write_packing_group",
+    "write_data",
+    "bond_pair_types",
+    "FORMAT_VERSION",
+]
 
 FORMAT_VERSION = 1
 
@@ -164,29 +172,118 @@ def bond_pair_types(phase: np.ndarray, bonds: np.ndarray, n_phases: int) -> np.n
     return a * n_phases - a * (a - 1) // 2 + (b - a) + 1
 
 
-def save_packing(path: str | os.PathLike, packing: Packing) -> None:
-    """Write ``packing`` to an HDF5 file (atomically: temporary name, then rename)."""
+def save_packing(path: str | os.PathLike, packing: Packing, comm=None) -> None:
+    """Write ``packing`` to an HDF5 file (atomically: temporary name, then rename).
+
+    A whole packing is written by the calling process. A distributed one (``packing.part``) is
+    written by rank 0 from every rank's block in turn (:func:`write_packing_group`): collective,
+    every rank of ``comm`` calls it, and none holds more than one block.
+    """
     import h5py
 
     from . import __version__
 
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
-        h5.create_dataset("x", data=packing.x)
-        h5.create_dataset("y", data=packing.y)
-        h5.create_dataset("radius", data=packing.radius)
-        h5.create_dataset("phase", data=packing.phase.astype(np.int32))
-        h5.create_dataset("bonds", data=packing.bonds.astype(np.int64))
-        h5.create_dataset("box", data=np.asarray(packing.box, float))
+    def attrs(h5):
         h5.attrs["units"] = "SI (m)"
         h5.attrs["format_version"] = FORMAT_VERSION
         h5.attrs["toolkit_version"] = __version__
-        h5.attrs["phase_names"] = json.dumps(list(packing.phase_names))
-        for key, value in packing.meta.items():
-            h5.attrs[key] = value if isinstance(value, (int, float, str, bool)) else json.dumps(value)
+
+    if packing.part is None:
+        with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
+            attrs(h5)
+            write_packing_group(h5, packing)
+        return
+    with _root_file(path, comm) as h5:
+        if h5 is not None:
+            attrs(h5)
+        write_packing_group(h5, packing, comm)
 
 
-def load_packing(path: str | os.PathLike) -> Packing:
-    """Read a packing written by :func:`save_packing`.
+def write_packing_group(group, packing: Packing, comm=None) -> None:
+    """Datasets x, y, radius, phase, bonds, box and the attributes of ``packing`` into an h5py group.
+
+    Distributed packings: collective; ``group`` is the open group on rank 0 (``None`` elsewhere)
+    and the blocks arrive one at a time (rows in global order, bonds block after block). An error
+    on rank 0 is raised on every rank after the last block.
+    """
+    from . import blocks
+
+    if packing.part is None:
+        group.create_dataset("x", data=packing.x)
+        group.create_dataset("y", data=packing.y)
+        group.create_dataset("radius", data=packing.radius)
+        group.create_dataset("phase", data=packing.phase.astype(np.int32))
+        group.create_dataset("bonds", data=packing.bonds.astype(np.int64))
+        _box_and_attrs(group, packing)
+        return
+    error = None
+    if group is not None:
+        try:
+            for name in ("x", "y", "radius"):
+                group.create_dataset(name, shape=(packing.n,), dtype=np.float64)
+            group.create_dataset("phase", shape=(packing.n,), dtype=np.int32)
+            group.create_dataset("bonds", shape=(packing.n_bonds, 2), dtype=np.int64)
+            _box_and_attrs(group, packing)
+        except Exception as exc:  # noqa: BLE001 - every rank must hear of it
+            error = exc
+    row = bond = 0
+    block = (packing.x, packing.y, packing.radius, packing.phase.astype(np.int32), packing.bonds)
+    for x, y, r, ph, b in blocks.stream_to_root(comm, block):
+        if error is None:
+            try:
+                group["x"][row : row + len(x)] = x
+                group["y"][row : row + len(x)] = y
+                group["radius"][row : row + len(x)] = r
+                group["phase"][row : row + len(x)] = ph
+                if len(b):
+                    group["bonds"][bond : bond + len(b)] = b
+            except Exception as exc:  # noqa: BLE001
+                error = exc
+        row += len(x)
+        bond += len(b)
+    message = comm.bcast(None if error is None else f"{type(error).__name__}: {error}", root=0)
+    if message is not None:
+        if error is not None:
+            raise error
+        raise OSError(f"writing the packing on rank 0 failed: {message}")
+
+
+def _box_and_attrs(group, packing: Packing) -> None:
+    group.create_dataset("box", data=np.asarray(packing.box, float))
+    group.attrs["phase_names"] = json.dumps(list(packing.phase_names))
+    for key, value in packing.meta.items():
+        group.attrs[key] = value if isinstance(value, (int, float, str, bool)) else json.dumps(value)
+
+
+class _root_file:
+    """Open ``path`` for writing on rank 0 under a temporary name; rename after every rank is done."""
+
+    def __init__(self, path, comm):
+        self.path, self.comm = Path(path), comm
+        self.ctx = self.h5 = None
+
+    def __enter__(self):
+        import h5py
+
+        if self.comm.Get_rank() == 0:
+            self.ctx = atomic_path(self.path)
+            tmp = self.ctx.__enter__()
+            self.h5 = h5py.File(tmp, "w")
+        return self.h5
+
+    def __exit__(self, *exc):
+        if self.h5 is not None:
+            self.h5.close()
+            self.ctx.__exit__(*exc)  # renames on success, removes the temporary on an error
+        return False
+
+
+def load_packing(path: str | os.PathLike, comm=None, *, group: str = "/") -> Packing:
+    """Read a packing written by :func:`save_packing` (or a packing group of a results file).
+
+    With a communicator of more than one rank, every rank reads only its own block of rows and
+    an equal share of the bonds, which go to the rank holding their first disk: the result is a
+    distributed packing (:mod:`toolkit.blocks`). Collective then.
 
     Raises
     ------
@@ -194,6 +291,8 @@ def load_packing(path: str | os.PathLike) -> Packing:
         Missing file, not HDF5, or a dataset missing (message names the file and dataset).
     """
     import h5py
+
+    from . import blocks
 
     path = Path(path)
     if not path.exists():
@@ -203,21 +302,35 @@ def load_packing(path: str | os.PathLike) -> Packing:
     except OSError as exc:
         raise InputError(f"{path}: not an HDF5 packing file ({exc})") from None
     with h5:
-        missing = [d for d in ("x", "y", "radius", "phase", "bonds", "box") if d not in h5]
+        if group not in h5:
+            raise InputError(f"{path}: no packing group '{group}'")
+        g = h5[group]
+        missing = [d for d in ("x", "y", "radius", "phase", "bonds", "box") if d not in g]
         if missing:
             raise InputError(f"{path}: not a packing file: dataset '{missing[0]}' missing")
         skip = {"units", "format_version", "toolkit_version", "phase_names"}
-        meta = {k: _attr(v) for k, v in h5.attrs.items() if k not in skip}
-        return Packing(
-            x=h5["x"][()],
-            y=h5["y"][()],
-            radius=h5["radius"][()],
-            box=tuple(float(v) for v in h5["box"][()]),
-            bonds=h5["bonds"][()],
-            phase=h5["phase"][()],
-            phase_names=tuple(json.loads(h5.attrs.get("phase_names", "[]"))),
-            meta=meta,
-        )
+        meta = {k: _attr(v) for k, v in g.attrs.items() if k not in skip}
+        box = tuple(float(v) for v in g["box"][()])
+        names = tuple(json.loads(g.attrs.get("phase_names", "[]")))
+        if blocks.size_of(comm) == 1:
+            return Packing(
+                x=g["x"][()],
+                y=g["y"][()],
+                radius=g["radius"][()],
+                box=box,
+                bonds=g["bonds"][()],
+                phase=g["phase"][()],
+                phase_names=names,
+                meta=meta,
+            )
+        rank, size = comm.Get_rank(), comm.Get_size()
+        rows = blocks.block_offsets(len(g["x"]), size)
+        lo, hi = rows[rank], rows[rank + 1]
+        share = blocks.block_offsets(len(g["bonds"]), size)
+        bonds = g["bonds"][share[rank] : share[rank + 1]].reshape(-1, 2)
+        x, y, r, ph = (g[name][lo:hi] for name in ("x", "y", "radius", "phase"))
+    (bonds,) = blocks.route(comm, blocks.owner_of(bonds[:, 0], rows), bonds)
+    return blocks.make_part(comm, x, y, r, bonds.reshape(-1, 2), box, phase=ph, phase_names=names, meta=meta)
 
 
 def _attr(value):
