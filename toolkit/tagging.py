@@ -3,6 +3,9 @@
 :func:`tag_packing` gives each disk the phase of the pixel under its centre (the images module's
 eq. (1) lookup), deletes void disks with their bonds, and removes disks not connected to the
 largest (spanning) cluster, so that every later relaxation is well posed.
+
+Every function takes a whole packing or one rank's block of a distributed one
+(:mod:`toolkit.blocks`, with its ``comm``); the results agree exactly, for any number of ranks.
 """
 
 from __future__ import annotations
