@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import EXAMPLES
+from conftest import EXAMPLES, run_mpi_script
 
 from toolkit.errors import InputError
 from toolkit.packing import PackingSpec, bond_pairs, make_packing, network_stats, tag_packing
@@ -21,9 +21,23 @@ from toolkit.packing_store import Packing, bond_pair_types, load_packing, save_p
 pytestmark = pytest.mark.lammps
 
 
+SPEC2K = PackingSpec(n=2000, size=(0.02, 0.01), seed=7)
+
+
 @pytest.fixture(scope="module")
 def pack2k():
-    return make_packing(PackingSpec(n=2000, size=(0.02, 0.01), seed=7))
+    return make_packing(SPEC2K)
+
+
+def _strips(spec: PackingSpec, y: np.ndarray) -> tuple[np.ndarray, int]:
+    """Strip of every disk by the documented rule (h ~ one nominal mean diameter), and the count."""
+    count = max(1, int(spec.size[1] // (2 * spec.nominal_radii()[2])))
+    return np.minimum(np.floor(y / (spec.size[1] / count)).astype(int), count - 1), count
+
+
+def _in_spatial_order(spec: PackingSpec, x: np.ndarray, y: np.ndarray) -> bool:
+    strip, _ = _strips(spec, y)
+    return bool(np.all((np.diff(strip) > 0) | ((np.diff(strip) == 0) & (np.diff(x) >= 0))))
 
 
 def _min_image_gaps(p: Packing) -> np.ndarray:
@@ -58,6 +72,13 @@ def test_no_overlap_after_shrink_and_bonds_obey_the_gap_rule(pack2k):
     assert gaps.min() >= -1e-12 * p.radius.mean()  # exactly stress-free reference (rounding only)
     expected = {(a, b) for a, b in zip(i[gaps <= 0.02 * r_small], j[gaps <= 0.02 * r_small], strict=True)}
     assert {tuple(b) for b in p.bonds.tolist()} == expected  # brute force O(N^2) agrees with the tree
+
+
+def test_serial_packing_is_in_strip_order(pack2k):
+    strip, count = _strips(SPEC2K, pack2k.y)
+    assert count >= 20 and np.array_equal(np.unique(strip), np.arange(count))  # strips ~ one diameter
+    assert _in_spatial_order(SPEC2K, pack2k.x, pack2k.y)
+    assert pack2k.part is None
 
 
 def test_bonding_statistics(pack2k):
@@ -240,3 +261,74 @@ def test_two_ranks_deterministic_and_same_statistics(cli_subprocess, tmp_path, p
     assert runs[0].meta["mpi_ranks"] == 2
     assert runs[0].solid_fraction == pytest.approx(pack2k.solid_fraction, rel=0.005)
     assert runs[0].coordination == pytest.approx(pack2k.coordination, rel=0.02)
+
+
+DISTRIBUTED = r"""
+import json, sys
+import numpy as np
+from mpi4py import MPI
+from toolkit.packing import PackingSpec, make_packing
+
+comm = MPI.COMM_WORLD
+p = make_packing(PackingSpec(n=2000, size=(0.02, 0.01), seed=7), comm=comm)
+# test only: gather the blocks to build the brute-force reference on rank 0
+blocks = comm.gather((p.part.offset, p.x, p.y, p.radius, p.bonds), root=0)
+if comm.Get_rank() == 0:
+    np.savez("whole.npz", x=np.concatenate([b[1] for b in blocks]), y=np.concatenate([b[2] for b in blocks]),
+             r=np.concatenate([b[3] for b in blocks]), bonds=np.concatenate([b[4] for b in blocks]))
+    print(json.dumps({"offsets": list(p.part.offsets), "starts": [b[0] for b in blocks],
+                      "rows": [len(b[1]) for b in blocks], "n": p.n, "n_bonds": p.n_bonds,
+                      "first_bond": [int(b[4][:, 0].min(initial=b[0])) for b in blocks],
+                      "last_bond": [int(b[4][:, 0].max(initial=b[0])) for b in blocks],
+                      "solid_fraction": p.solid_fraction, "coordination": p.coordination,
+                      "meta": p.meta}))
+"""
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_distributed_packing_is_exact_and_spatially_ordered(tmp_path, pack2k, ranks):
+    from toolkit.packing import _near_pairs
+
+    proc = run_mpi_script(DISTRIBUTED, tmp_path, ranks=ranks)
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    w = np.load(tmp_path / "whole.npz")
+    x, y, r, bonds = w["x"], w["y"], w["r"], w["bonds"]
+    n, box, st = 2000, (0.0, 0.02, 0.0, 0.01), out["meta"]["stats"]
+    # every rank holds one contiguous block, in rank order, its bonds starting in the block
+    off = out["offsets"]
+    assert out["n"] == n == len(x) and off[0] == 0 and off[-1] == n and len(off) == ranks + 1
+    assert out["starts"] == off[:-1] and out["rows"] == np.diff(off).tolist()
+    assert all(
+        off[k] <= out["first_bond"][k] and out["last_bond"][k] < max(off[k + 1], off[k] + 1)
+        for k in range(ranks)
+    )
+    # rows in the spatial global order; rank k holds strips [k R / P, (k + 1) R / P)
+    assert _in_spatial_order(SPEC2K, x, y)
+    strip, count = _strips(SPEC2K, y)
+    for k in range(ranks):
+        mine = strip[off[k] : off[k + 1]]
+        assert np.all((mine >= k * count // ranks) & (mine < (k + 1) * count // ranks))
+    assert x.min() >= 0 and x.max() < 0.02 and y.min() >= 0 and y.max() < 0.01
+    # shrink: the closest pair just touches; bonds: exactly the brute-force rule, each once
+    pairs, dist = _near_pairs(x, y, r, box, 2 * r.max() * 1.02)
+    ratio = dist / (r[pairs[:, 0]] + r[pairs[:, 1]])
+    assert ratio.min() == pytest.approx(1.0, abs=1e-12)
+    assert np.all(bonds[:, 0] < bonds[:, 1]) and len(np.unique(bonds, axis=0)) == len(bonds)
+    assert {tuple(b) for b in bonds.tolist()} == {tuple(b) for b in bond_pairs(x, y, r, box, 0.02).tolist()}
+    assert out["n_bonds"] == len(bonds)
+    # the reduced pre-shrink statistics equal the ones of the gathered arrays (radii / shrink)
+    before = ratio * st["shrink"]
+    contact = before < 1
+    assert st["contacts_per_disk"] == pytest.approx(2 * contact.sum() / n, abs=1e-12)
+    overlap = ((1 - before[contact]) * (r[pairs[contact, 0]] + r[pairs[contact, 1]])).mean()
+    assert st["mean_overlap"] == pytest.approx(overlap / r.mean(), rel=1e-9)
+    assert st["max_overlap"] == pytest.approx(1 - st["shrink"], abs=1e-12)
+    whole = network_stats(Packing(x=x, y=y, radius=r, box=box, bonds=bonds))
+    for key in ("coordination", "rattlers", "disconnected"):
+        assert st[key] == pytest.approx(whole[key], abs=1e-12), key
+    assert out["meta"]["mpi_ranks"] == ranks
+    assert out["solid_fraction"] == pytest.approx(np.pi * np.sum(r**2) / 2e-4, rel=1e-12)
+    # the same statistics as the serial packing (the tolerances of the two-rank CLI test)
+    assert out["solid_fraction"] == pytest.approx(pack2k.solid_fraction, rel=0.005)
+    assert out["coordination"] == pytest.approx(pack2k.coordination, rel=0.02)

@@ -20,6 +20,9 @@ Protocol (chosen for speed at equal quality; figures measured on this project's 
 5. **Bonds.** Every pair with gap <= ``bond_tolerance`` x the smaller radius is bonded
    (default 0.02: it captures every force-bearing contact of step 3, whose overlaps are below
    ~1% of a radius, and few open neighbours: ~4.15 bonds per disk, the isostatic 4 plus a few).
+6. **Order.** Disks are numbered by horizontal strip (about one mean diameter high), then by x:
+   a spatial order independent of the rank count. Under MPI each rank keeps a contiguous range
+   of strips (a distributed packing, :mod:`toolkit.blocks`); nothing per atom is ever gathered.
 
 Tagging (:func:`toolkit.tagging.tag_packing`, re-exported here) gives each disk the phase of the
 pixel under its centre, deletes void disks with their bonds, and removes disks not connected to
@@ -35,6 +38,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import blocks
 from .errors import InputError
 from .packing_store import Packing
 from .tagging import TagReport, network_stats, tag_packing
@@ -138,15 +142,27 @@ class PackingStats:
 def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
     """Generate, settle and bond a packing (steps 1-5 of the module notes). Untagged.
 
-    All ranks of ``comm`` must call it; every rank returns the same packing. ``progress``, if
-    given, is called as ``progress(step, overlap, target, seconds)`` after the first quench
-    (step 0) and after each secant step, on every rank.
+    All ranks of ``comm`` (default: the world communicator LAMMPS then runs on) must call it.
+    ``progress``, if given, is called as ``progress(step, overlap, target, seconds)`` after the
+    first quench (step 0) and after each secant step, on every rank.
+
+    No per-atom array is gathered: overlaps, the shrink factor and the bonds are found by each
+    rank from its own atoms and the ghost atoms LAMMPS holds (each pair counted on one rank), and
+    only sums, minima and maxima are reduced. The disks are then redistributed into the global
+    order, which is spatial and does not depend on the rank count: by horizontal strip about one
+    mean diameter high (``floor(y / h)``, y in the cell), then by x. Rank k of P holds the strips
+    ``[k R / P, (k + 1) R / P)`` of the R strips, so the bond graph is mostly local to a rank.
+    The same order holds on one rank (insertion order is not kept). Same seed and same rank
+    count: identical packing; another rank count gives another packing of the same statistics
+    (the quench sums forces in another order).
 
     Returns
     -------
     Packing
         With bonds, phase all -1, and ``meta`` holding the spec, the statistics of
-        :class:`PackingStats` and :func:`network_stats`, and versions.
+        :class:`PackingStats` and :func:`network_stats`, and versions. With more than one rank,
+        this rank's block of a distributed packing (``part`` set, :mod:`toolkit.blocks`);
+        otherwise the whole packing.
     """
     from . import __version__
     from .engine import Engine
@@ -157,6 +173,7 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
     s = spec.size_ratio
     r_min, r_max = 2.0 / (1 + s), 2.0 * s / (1 + s)  # reduced units: mean radius 1
     radius = rng.uniform(r_min, r_max, spec.n)
+    r_max, r_mean = float(radius.max()), float(radius.mean())
     lx_over_ly = spec.size[0] / spec.size[1]
     area = math.pi * float(np.sum(radius**2)) / spec.fraction
     ly = math.sqrt(area / lx_over_ly)
@@ -165,13 +182,14 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
 
     seconds: dict[str, float] = {}
     with Engine(comm=comm) as eng:
-        _setup(eng, radius, pos, lx, ly)
+        comm = eng.comm  # the communicator LAMMPS runs on (world when None was given)
+        reach = 2 * r_max * (1 + spec.bond_tolerance)  # farthest pair any later step looks at
+        _setup(eng, radius, pos, lx, ly, reach=reach)
         seconds["insert"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         fraction, history = spec.fraction, []
         steps = _quench(eng, 10 * spec.ftol)  # far from the target state: looser
-        x, y, r, box = _gather(eng)
-        overlap, _ = _overlaps(x, y, r, box)
+        overlap, contacts = _overlaps(eng, comm, r_max, r_mean)
         history.append((fraction, overlap))
         log.info("quench at fraction %.4f: mean overlap %.3g (%d steps)", fraction, overlap, steps)
         if progress is not None:
@@ -186,8 +204,7 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
             eng.command(f"change_box all x scale {scale!r} y scale {scale!r} remap")
             fraction = new
             steps = _quench(eng, spec.ftol)
-            x, y, r, box = _gather(eng)
-            overlap, _ = _overlaps(x, y, r, box)
+            overlap, contacts = _overlaps(eng, comm, r_max, r_mean)
             history.append((fraction, overlap))
             log.info("secant to fraction %.5f: mean overlap %.3g (%d steps)", fraction, overlap, steps)
             if progress is not None:
@@ -203,20 +220,32 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
         ke = float(eng.lmp.get_thermo("ke"))
         total_steps = int(eng.lmp.extract_global("ntimestep"))
         seconds["jam"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        atoms = _atoms(eng)
+        lo, hi = eng.lmp.extract_box()[:2]
 
-    t1 = time.perf_counter()
-    mean_overlap, contacts = _overlaps(x, y, r, box)
-    # physical size: scale the reduced cell onto the sample
-    factor = spec.size[0] / (box[1] - box[0])
-    x = (x - box[0]) * factor
-    y = (y - box[2]) * factor
+    mean_overlap = overlap
+    # physical size: scale the reduced cell onto the sample (ghosts too: they stay images)
+    x, y, r, tag, nlocal = atoms
+    factor = spec.size[0] / (hi[0] - lo[0])
+    x = (x - lo[0]) * factor
+    y = (y - lo[1]) * factor
     r = r * factor
     cell = (0.0, spec.size[0], 0.0, spec.size[1])
-    pairs, dist = _near_pairs(x, y, r, cell, 2 * r.max() * (1 + spec.bond_tolerance))
-    ratio = dist / (r[pairs[:, 0]] + r[pairs[:, 1]])
-    shrink = float(min(1.0, ratio.min())) if len(ratio) else 1.0
+    a, b, dist = _pairs_once(x, y, tag, nlocal, 2 * r_max * factor * (1 + spec.bond_tolerance))
+    ratio = dist / (r[a] + r[b])
+    shrink = float(min(1.0, blocks.allreduce_min(float(ratio.min(initial=np.inf)), comm)))
+    max_overlap = blocks.allreduce_max(float(np.max(1 - ratio, initial=-np.inf)), comm)
+    max_overlap = float(max_overlap) if math.isfinite(max_overlap) else 0.0
     r = r * shrink
-    bonds = bond_pairs(x, y, r, cell, spec.bond_tolerance, pairs=pairs, dist=dist)
+    ri, rj = r[a], r[b]
+    bonded = dist - ri - rj <= spec.bond_tolerance * np.minimum(ri, rj)
+    bond_tags = np.column_stack([tag[a[bonded]], tag[b[bonded]]])
+    strip = 2 * spec.nominal_radii()[2]  # about one mean diameter, from the spec alone
+    x, y, r, bonds = _spatial_order(
+        comm, x[:nlocal], y[:nlocal], r[:nlocal], tag[:nlocal], bond_tags, spec.size, strip, spec.n
+    )
+    packing = blocks.make_part(comm, x, y, r, bonds, cell)
     seconds["bond"] = time.perf_counter() - t1
     seconds["total"] = time.perf_counter() - t0
     mean_force = mean_overlap if mean_overlap > 0 else float("nan")  # unit contact stiffness
@@ -224,9 +253,9 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
         steps=total_steps,
         seconds=seconds,
         fraction_jammed=fraction,
-        solid_fraction=float(math.pi * np.sum(r**2) / (spec.size[0] * spec.size[1])),
+        solid_fraction=packing.solid_fraction,
         mean_overlap=mean_overlap,
-        max_overlap=float(np.max(1 - ratio) if len(ratio) else 0.0) * 1.0,
+        max_overlap=max_overlap,
         contacts_per_disk=contacts,
         residual_force=fmax / mean_force,
         kinetic_energy=ke,
@@ -234,7 +263,6 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
         secant_steps=len(history) - 1,
         history=[list(h) for h in history],
     )
-    packing = Packing(x=x, y=y, radius=r, box=cell, bonds=bonds)
     meta = {
         "seed": int(spec.seed),
         "N": int(spec.n),
@@ -245,12 +273,12 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
         "ftol": float(spec.ftol),
         "protocol": "random overlapping insertion; FIRE quench of gran/hooke repulsion; secant in fraction; "
         "uniform shrink; gap bonding",
-        "mpi_ranks": int(comm.Get_size()) if comm is not None else _world_size(),
+        "mpi_ranks": blocks.size_of(comm),
         "toolkit_version": __version__,
         "lammps_version": _lammps_version(),
         "stats": _jsonable(stats.__dict__),
     }
-    meta["stats"].update(network_stats(packing))
+    meta["stats"].update(network_stats(packing, comm))
     meta["solid_fraction"] = stats.solid_fraction
     return replace(packing, meta=meta)
 
@@ -258,7 +286,16 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
 # -- LAMMPS part ------------------------------------------------------------------------------------
 
 
-def _setup(eng, radius: np.ndarray, pos: np.ndarray, lx: float, ly: float) -> None:
+SKIN = 0.3  # neighbour skin, reduced units (mean radius 1)
+
+
+def _setup(eng, radius: np.ndarray, pos: np.ndarray, lx: float, ly: float, *, reach: float) -> None:
+    """Box, atoms and FIRE settings. Ghost atoms reach ``reach`` + skin beyond each subdomain.
+
+    With that ghost cutoff every pair closer than ``reach`` with one atom local is among this
+    rank's local + ghost atoms at any time, not only right after reneighbouring: atoms move less
+    than skin / 2 between neighbour-list builds (``check yes`` every step).
+    """
     import ctypes
 
     eng.commands(
@@ -268,7 +305,7 @@ def _setup(eng, radius: np.ndarray, pos: np.ndarray, lx: float, ly: float) -> No
             "boundary p p p",
             "atom_style sphere",
             "atom_modify map array sort 0 0.0",
-            "comm_modify vel yes",
+            f"comm_modify vel yes cutoff {reach + SKIN!r}",
             f"region cell block 0 {lx!r} 0 {ly!r} -0.5 0.5",
             "create_box 1 cell",
         ],
@@ -287,7 +324,7 @@ def _setup(eng, radius: np.ndarray, pos: np.ndarray, lx: float, ly: float) -> No
             "set group all density/disc 1.0",
             "pair_style gran/hooke 1.0 0 0 0 0 0",
             "pair_coeff * *",
-            "neighbor 0.3 bin",
+            f"neighbor {SKIN!r} bin",
             "neigh_modify delay 0 every 1 check yes",
             "fix twod all enforce2d",
             "timestep 0.05",
@@ -304,14 +341,6 @@ def _quench(eng, ftol: float) -> int:
     before = int(eng.lmp.extract_global("ntimestep"))
     eng.command(f"minimize 0 {ftol!r} 1000000 10000000", where="packing quench")
     return int(eng.lmp.extract_global("ntimestep")) - before
-
-
-def _gather(eng):
-    n = eng.lmp.get_natoms()
-    x = np.ctypeslib.as_array(eng.lmp.gather_atoms("x", 1, 3)).reshape(n, 3)
-    r = np.ctypeslib.as_array(eng.lmp.gather_atoms("radius", 1, 1)).copy()
-    lo, hi = eng.lmp.extract_box()[:2]
-    return x[:, 0].copy(), x[:, 1].copy(), r, (lo[0], hi[0], lo[1], hi[1])
 
 
 def _next_fraction(history: list[tuple[float, float]], target: float) -> float:
@@ -336,6 +365,109 @@ def _next_fraction(history: list[tuple[float, float]], target: float) -> float:
     return new
 
 
+def _atoms(eng):
+    """This rank's atoms, then its ghost atoms: x, y, radius, ID (reduced units), and the local count.
+
+    Ghosts are copies of other ranks' atoms, or periodic images (of this rank's own atoms too),
+    with the positions of the last force evaluation (a minimisation ends on one).
+    """
+    nlocal = int(eng.lmp.extract_global("nlocal"))
+    rows = nlocal + int(eng.lmp.extract_global("nghost"))
+    if rows == 0:
+        empty = np.zeros(0)
+        return empty, empty, empty, np.zeros(0, np.int64), 0
+    xyz = eng.lmp.numpy.extract_atom("x", nelem=rows, dim=3)
+    radius = eng.lmp.numpy.extract_atom("radius", nelem=rows)
+    tag = eng.lmp.numpy.extract_atom("id", nelem=rows)
+    return xyz[:, 0].copy(), xyz[:, 1].copy(), np.array(radius, float), np.array(tag, np.int64), nlocal
+
+
+def _pairs_once(x, y, tag, nlocal, cutoff):
+    """Pairs of rows (a, b) closer than ``cutoff``, a local, and their distances; each pair once over ranks.
+
+    Rows ``< nlocal`` are local, the others ghosts (images: no periodic wrap here). A pair of
+    local atoms is kept as (a < b); a local atom and a ghost only if the local atom's ID is the
+    smaller, so the rank holding the other atom (or, for a periodic image of one of this rank's
+    own atoms, the other local atom) drops it.
+    """
+    from scipy.spatial import cKDTree
+
+    if nlocal == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    pairs = cKDTree(np.column_stack([x, y])).query_pairs(cutoff, output_type="ndarray")  # a < b
+    a, b = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+    keep = (a < nlocal) & ((b < nlocal) | (tag[a] < tag[b]))
+    a, b = a[keep], b[keep]
+    return a, b, np.hypot(x[a] - x[b], y[a] - y[b])
+
+
+def _overlaps(eng, comm, r_max: float, r_mean: float) -> tuple[float, float]:
+    """(mean overlap of contacts / mean radius, contacts per disk), reduced over ranks."""
+    x, y, r, tag, nlocal = _atoms(eng)
+    a, b, dist = _pairs_once(x, y, tag, nlocal, 2 * r_max)
+    ov = r[a] + r[b] - dist
+    contact = ov > 0
+    total = blocks.allreduce_sum(np.array([ov[contact].sum(), contact.sum(), nlocal], float), comm)
+    mean = float(total[0] / total[1] / r_mean) if total[1] > 0 else 0.0
+    return mean, 2.0 * float(total[1]) / float(total[2])
+
+
+def _wrap(v: np.ndarray, length: float) -> np.ndarray:
+    """Coordinates wrapped into [0, length)."""
+    v = np.mod(v, length)
+    v[v >= length] = 0.0  # a tiny negative value rounds to length
+    return v
+
+
+def _spatial_order(comm, x, y, r, tag, bond_tags, size, strip: float, n: int):
+    """This rank's block of the packing in the global spatial order, and its bonds (global indices).
+
+    Global order: by horizontal strip (``floor(y / h)``, h ~ ``strip``, y wrapped into the cell),
+    then by x, then by ID (ties), whatever the rank count. Rank k of P gets the strips
+    ``[k R / P, (k + 1) R / P)`` of the R strips. Bond ends come as atom IDs (``bond_tags``, found
+    on this rank) and leave as global indices (i < j) on the rank holding i. Collective.
+
+    Parameters
+    ----------
+    x, y, r, tag : (n_local,) ndarray
+        This rank's atoms (LAMMPS's distribution), physical units, IDs 1..n.
+    bond_tags : (m, 2) ndarray
+        Bonds found on this rank, as pairs of IDs.
+
+    Returns
+    -------
+    x, y, r : (rows,) ndarray
+        This rank's rows in the global order.
+    bonds : (m', 2) ndarray of int64
+        Bonds (i, j), i < j, whose i is one of these rows, sorted.
+    """
+    lx, ly = size
+    ranks = blocks.size_of(comm)
+    rank = 0 if comm is None else int(comm.Get_rank())
+    x, y = _wrap(np.asarray(x, float), lx), _wrap(np.asarray(y, float), ly)
+    n_strips = max(1, int(ly // strip))
+    band = np.minimum((y / (ly / n_strips)).astype(np.int64), n_strips - 1)
+    first_strip = [k * n_strips // ranks for k in range(ranks + 1)]
+    band, x, y, r, tag = blocks.route(comm, blocks.owner_of(band, first_strip), band, x, y, r, tag)
+    order = np.lexsort((tag, x, band))
+    x, y, r, tag = x[order], y[order], r[order], tag[order]
+    counts = [len(x)] if ranks == 1 else comm.allgather(len(x))
+    start = int(sum(counts[:rank]))
+    offsets = tuple(int(v) for v in np.concatenate([[0], np.cumsum(counts)]))
+    # new index of every ID, held by ID blocks (rank k: IDs of block k), then looked up by ID
+    id_blocks = blocks.block_offsets(n, ranks)
+    ids, index = blocks.route(comm, blocks.owner_of(tag - 1, id_blocks), tag - 1, start + np.arange(len(x)))
+    by_id = np.empty(id_blocks[rank + 1] - id_blocks[rank], np.int64)
+    by_id[ids - id_blocks[rank]] = index
+    ends = np.asarray(bond_tags, np.int64).reshape(-1) - 1
+    ends = blocks.fetch(comm, id_blocks, by_id, ends).reshape(-1, 2)
+    i, j = ends.min(axis=1), ends.max(axis=1)
+    i, j = blocks.route(comm, blocks.owner_of(i, offsets), i, j)
+    # sorted; unique: in a cell narrower than two pair reaches one pair can touch through two images
+    bonds = np.unique(np.column_stack([i, j]).astype(np.int64).reshape(-1, 2), axis=0)
+    return x, y, r, bonds
+
+
 # -- geometry (numpy / scipy) ----------------------------------------------------------------------
 
 
@@ -354,17 +486,12 @@ def _near_pairs(x, y, r, box, cutoff):
     return pairs, np.hypot(d[:, 0], d[:, 1])
 
 
-def _overlaps(x, y, r, box) -> tuple[float, float]:
-    """(mean overlap of contacts / mean radius, contacts per disk)."""
-    pairs, dist = _near_pairs(x, y, r, box, 2 * r.max())
-    ov = r[pairs[:, 0]] + r[pairs[:, 1]] - dist
-    contact = ov > 0
-    mean = float(ov[contact].mean() / r.mean()) if contact.any() else 0.0
-    return mean, 2.0 * float(contact.sum()) / len(r)
-
-
 def bond_pairs(x, y, r, box, tolerance: float, *, pairs=None, dist=None) -> np.ndarray:
-    """Pairs (i < j) whose gap is <= ``tolerance`` x the smaller radius, periodic in ``box``."""
+    """Pairs (i < j) whose gap is <= ``tolerance`` x the smaller radius, periodic in ``box``.
+
+    Whole arrays (one rank); :func:`make_packing` applies the same rule to each rank's local and
+    ghost atoms instead. Kept as the brute-force reference of the tests.
+    """
     if pairs is None:
         pairs, dist = _near_pairs(x, y, r, box, 2 * r.max() * (1 + tolerance))
     ri, rj = r[pairs[:, 0]], r[pairs[:, 1]]
@@ -385,12 +512,6 @@ def _jsonable(d: dict) -> dict:
         else:
             out[k] = v
     return out
-
-
-def _world_size() -> int:
-    from .engine import mpi_comm
-
-    return int(mpi_comm().Get_size())
 
 
 def _lammps_version() -> str:
