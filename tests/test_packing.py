@@ -81,6 +81,38 @@ def test_serial_packing_is_in_strip_order(pack2k):
     assert pack2k.part is None
 
 
+@pytest.mark.parametrize(("n", "chunk"), [(2000, 128), (2000, 65536), (70001, 1000), (256000, None)])
+def test_insertion_stream_in_chunks_equals_the_one_shot_draws(n, chunk):
+    from toolkit.packing import _chunk_ranges, _insertion_stream, _radius_totals
+
+    radii, cell = (0.75, 1.25), (91.5, 45.25)
+    rng = np.random.default_rng(7)  # the previous insertion: radii, then centres, whole arrays
+    radius = rng.uniform(*radii, n)
+    pos = rng.uniform(0.0, 1.0, (n, 2)) * cell
+    chunks = list(_insertion_stream(7, n, radii, cell, chunk=chunk))
+    limit = chunk or 65536
+    assert [c[0] for c in chunks] == [a for a, _ in _chunk_ranges(n, limit)]
+    assert all(len(c[1]) <= limit for c in chunks) and (len(chunks) > 1) == (n > limit)
+    assert np.array_equal(np.concatenate([c[1] for c in chunks]), radius)
+    assert np.array_equal(np.concatenate([c[2] for c in chunks]), pos)
+    # bit for bit numpy's pairwise sums of the whole array, so the cell size does not move (adding the
+    # chunks' sums in order, or np.sum of fixed 'chunk'-long slices, misses the last bit in 4 of these 6 sums)
+    r_max, r_mean, sum_r2 = _radius_totals(7, n, radii, chunk=chunk)
+    assert (r_max, r_mean, sum_r2) == (radius.max(), radius.mean(), np.sum(radius**2))
+
+
+def test_serial_packing_identical_to_the_whole_array_insertion(pack2k):
+    import hashlib
+
+    # digest of (x, y, radius, bonds) of SPEC2K made by commit 7524a03 (every rank drew all N disks and
+    # passed them to create_atoms); this wheel (lammps 2025.7.22.4.0) and numpy 2.4: re-derive on a change
+    digest = hashlib.sha256()
+    for name in ("x", "y", "radius", "bonds"):
+        digest.update(np.ascontiguousarray(getattr(pack2k, name)).tobytes())
+    assert digest.hexdigest()[:16] == "84179b2da4c6a174"
+    assert pack2k.meta["stats"]["steps"] == 2596
+
+
 def test_bonding_statistics(pack2k):
     stats = network_stats(pack2k)
     # isostatic frictionless jamming: z -> 4 for non-rattlers; a few near contacts add bonds
@@ -332,3 +364,83 @@ def test_distributed_packing_is_exact_and_spatially_ordered(tmp_path, pack2k, ra
     # the same statistics as the serial packing (the tolerances of the two-rank CLI test)
     assert out["solid_fraction"] == pytest.approx(pack2k.solid_fraction, rel=0.005)
     assert out["coordination"] == pytest.approx(pack2k.coordination, rel=0.02)
+
+
+INSERTION = r"""
+import ctypes, json
+import numpy as np
+from mpi4py import MPI
+import toolkit.packing as tp
+from toolkit.engine import Engine
+
+comm = MPI.COMM_WORLD
+n, seed, radii, cell = 2000, 7, (0.75, 1.25), (91.5, 45.25)
+tp.CHUNK = 300  # several chunks
+
+
+def state(eng):
+    eng.command("run 0")  # setup exchanges the borders: ghosts get radius and mass
+    rows = eng.lmp.extract_global("nlocal") + eng.lmp.extract_global("nghost")
+    get = eng.lmp.numpy.extract_atom
+    return [np.array(get(k, nelem=rows)) for k in ("id", "radius", "rmass")] + [
+        np.array(get("x", nelem=rows, dim=3))
+    ] + [eng.lmp.extract_global("nlocal")]
+
+
+def whole(eng, seed, n, radii, cell):  # the previous insertion: all n disks on every rank
+    rng = np.random.default_rng(seed)
+    radius = rng.uniform(*radii, n)
+    pos = rng.uniform(0.0, 1.0, (n, 2)) * cell
+    xyz = np.column_stack([pos, np.zeros(n)]).ravel().tolist()
+    eng.lmp.create_atoms(n, list(range(1, n + 1)), [1] * n, xyz)
+    eng.lmp.scatter_atoms("radius", 1, 1, (ctypes.c_double * n)(*radius))
+
+
+with Engine(comm=comm) as eng:
+    tp._setup(eng, seed, n, radii, *cell, reach=3.0)
+    new = state(eng)
+    bounds = comm.allgather((eng.lmp.extract_global("sublo")[:2], eng.lmp.extract_global("subhi")[:2]))
+streamed = tp._create_disks
+tp._create_disks = whole
+with Engine(comm=comm) as eng:
+    tp._setup(eng, seed, n, radii, *cell, reach=3.0)
+    old = state(eng)
+# centres exactly on every sub-domain edge and corner, and on the cell's upper edges (wrapped to 0)
+edges = [sorted({v for lo, hi in bounds for v in (lo[k], hi[k])}) for k in (0, 1)]
+pos = np.array([(x, y) for x in edges[0] + [17.0] for y in edges[1] + [5.0]])
+m = len(pos)
+
+
+def stream(seed, n, radii, cell=None, *, chunk=None):
+    yield 0, np.linspace(0.8, 1.2, m), pos
+
+
+tp._create_disks, tp._insertion_stream = streamed, stream
+with Engine(comm=comm) as eng:
+    tp._setup(eng, seed, m, radii, *cell, reach=3.0)
+    edge = state(eng)
+    natoms = eng.lmp.get_natoms()
+ids = np.concatenate(comm.allgather(edge[0][: edge[4]]))
+xyz = np.concatenate(comm.allgather(edge[3][: edge[4]]))[np.argsort(ids, kind="stable")]
+same = [bool(np.array_equal(a, b)) for a, b in zip(new[:4], old[:4])] + [new[4] == old[4]]
+out = comm.gather({"same": same, "nlocal": new[4], "ghosts": len(new[0]) - new[4]}, root=0)
+if comm.Get_rank() == 0:
+    print(json.dumps({"ranks": out, "edge": {"m": m, "natoms": natoms, "ids": sorted(ids.tolist()),
+                      "wrapped": bool(np.all(xyz[:, :2] < cell) and np.all(xyz[:, :2] >= 0)),
+                      "at_zero": int(np.sum(xyz[:, 0] == 0.0)), "ny": len(edges[1]) + 1}}))
+"""
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_distributed_insertion_equals_the_whole_array_insertion(tmp_path, ranks):
+    out = json.loads(run_mpi_script(INSERTION, tmp_path, ranks=ranks).stdout.strip().splitlines()[-1])
+    # each rank's atoms (IDs, radii, masses, coordinates, local order, ghosts too) are those of the
+    # previous insertion, which gave every rank all n disks
+    assert len(out["ranks"]) == ranks and sum(r["nlocal"] for r in out["ranks"]) == 2000
+    for r in out["ranks"]:
+        assert r["same"] == [True] * 5 and r["ghosts"] > 0
+    # centres exactly on sub-domain edges each land on one rank; those at x = Lx wrap to x = 0
+    edge = out["edge"]
+    assert edge["natoms"] == edge["m"] and edge["ids"] == list(range(1, edge["m"] + 1))
+    assert edge["wrapped"] and edge["at_zero"] == 2 * edge["ny"]

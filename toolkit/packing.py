@@ -7,7 +7,9 @@ Protocol (chosen for speed at equal quality; figures measured on this project's 
    (default 0.85, just above jamming), from the case seed (``numpy.random.Generator``). The disks
    overlap; nothing else is needed because step 2 removes the overlaps as fast as a sequential
    non-overlapping insertion followed by compression would, without its ~30x cost (a ``fix deform``
-   compression + damped relaxation took 64-112 s for 4k disks here).
+   compression + damped relaxation took 64-112 s for 4k disks here). Every rank reads the random
+   stream in chunks and creates only the disks of its own LAMMPS sub-domain, so no rank holds
+   all N disks; the chunks reproduce the one-shot draws and numpy's sums bit for bit.
 2. **Quench.** Frictionless linear repulsion, ``pair_style gran/hooke 1.0 0 0 0 0 0`` (force =
    overlap, no damping, no friction), relaxed with ``min_style fire`` (``tmax 20``, timestep 0.05
    in reduced units where the mean radius is 1). FIRE uses forces only, so it works with granular
@@ -146,15 +148,16 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
     ``progress``, if given, is called as ``progress(step, overlap, target, seconds)`` after the
     first quench (step 0) and after each secant step, on every rank.
 
-    No per-atom array is gathered: overlaps, the shrink factor and the bonds are found by each
-    rank from its own atoms and the ghost atoms LAMMPS holds (each pair counted on one rank), and
-    only sums, minima and maxima are reduced. The disks are then redistributed into the global
-    order, which is spatial and does not depend on the rank count: by horizontal strip about one
-    mean diameter high (``floor(y / h)``, y in the cell), then by x. Rank k of P holds the strips
-    ``[k R / P, (k + 1) R / P)`` of the R strips, so the bond graph is mostly local to a rank.
-    The same order holds on one rank (insertion order is not kept). Same seed and same rank
-    count: identical packing; another rank count gives another packing of the same statistics
-    (the quench sums forces in another order).
+    No array of all disks exists on any rank: each rank creates only the disks of its LAMMPS
+    sub-domain, reading the seeded stream in chunks of :data:`CHUNK`; overlaps, the shrink factor
+    and the bonds are found by each rank from its own atoms and the ghost atoms LAMMPS holds (each
+    pair counted on one rank), and only sums, minima and maxima are reduced. The disks are then
+    redistributed into the global order, which is spatial and does not depend on the rank count:
+    by horizontal strip about one mean diameter high (``floor(y / h)``, y in the cell), then by x.
+    Rank k of P holds the strips ``[k R / P, (k + 1) R / P)`` of the R strips, so the bond graph
+    is mostly local to a rank. The same order holds on one rank (insertion order is not kept).
+    Same seed and same rank count: identical packing; another rank count gives another packing of
+    the same statistics (the quench sums forces in another order).
 
     Returns
     -------
@@ -169,22 +172,19 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
 
     spec.validate()
     t0 = time.perf_counter()
-    rng = np.random.default_rng(spec.seed)
     s = spec.size_ratio
-    r_min, r_max = 2.0 / (1 + s), 2.0 * s / (1 + s)  # reduced units: mean radius 1
-    radius = rng.uniform(r_min, r_max, spec.n)
-    r_max, r_mean = float(radius.max()), float(radius.mean())
+    radii = (2.0 / (1 + s), 2.0 * s / (1 + s))  # reduced units: mean radius 1
+    r_max, r_mean, sum_r2 = _radius_totals(spec.seed, spec.n, radii)
     lx_over_ly = spec.size[0] / spec.size[1]
-    area = math.pi * float(np.sum(radius**2)) / spec.fraction
+    area = math.pi * sum_r2 / spec.fraction
     ly = math.sqrt(area / lx_over_ly)
     lx = lx_over_ly * ly
-    pos = rng.uniform(0.0, 1.0, (spec.n, 2)) * (lx, ly)
 
     seconds: dict[str, float] = {}
     with Engine(comm=comm) as eng:
         comm = eng.comm  # the communicator LAMMPS runs on (world when None was given)
         reach = 2 * r_max * (1 + spec.bond_tolerance)  # farthest pair any later step looks at
-        _setup(eng, radius, pos, lx, ly, reach=reach)
+        _setup(eng, spec.seed, spec.n, radii, lx, ly, reach=reach)
         seconds["insert"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         fraction, history = spec.fraction, []
@@ -289,15 +289,14 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
 SKIN = 0.3  # neighbour skin, reduced units (mean radius 1)
 
 
-def _setup(eng, radius: np.ndarray, pos: np.ndarray, lx: float, ly: float, *, reach: float) -> None:
-    """Box, atoms and FIRE settings. Ghost atoms reach ``reach`` + skin beyond each subdomain.
+def _setup(eng, seed: int, n: int, radii: tuple[float, float], lx: float, ly: float, *, reach: float) -> None:
+    """Box, this rank's disks (:func:`_create_disks`) and FIRE settings. Collective.
 
-    With that ghost cutoff every pair closer than ``reach`` with one atom local is among this
-    rank's local + ghost atoms at any time, not only right after reneighbouring: atoms move less
-    than skin / 2 between neighbour-list builds (``check yes`` every step).
+    Ghost atoms reach ``reach`` + skin beyond each subdomain. With that ghost cutoff every pair
+    closer than ``reach`` with one atom local is among this rank's local + ghost atoms at any
+    time, not only right after reneighbouring: atoms move less than skin / 2 between
+    neighbour-list builds (``check yes`` every step).
     """
-    import ctypes
-
     eng.commands(
         [
             "units lj",
@@ -311,14 +310,7 @@ def _setup(eng, radius: np.ndarray, pos: np.ndarray, lx: float, ly: float, *, re
         ],
         where="packing setup",
     )
-    n = len(radius)
-    xyz = np.column_stack([pos, np.zeros(n)]).ravel()
-    eng.lmp.create_atoms(n, list(range(1, n + 1)), [1] * n, xyz.tolist())
-    if eng.lmp.get_natoms() != n:
-        from .errors import EngineError
-
-        raise EngineError(f"packing setup: created {eng.lmp.get_natoms()} of {n} disks")
-    eng.lmp.scatter_atoms("radius", 1, 1, (ctypes.c_double * n)(*radius))
+    _create_disks(eng, seed, n, radii, (lx, ly))
     eng.commands(
         [
             "set group all density/disc 1.0",
@@ -335,6 +327,38 @@ def _setup(eng, radius: np.ndarray, pos: np.ndarray, lx: float, ly: float, *, re
         ],
         where="packing setup",
     )
+
+
+def _create_disks(eng, seed: int, n: int, radii: tuple[float, float], cell: tuple[float, float]) -> None:
+    """Create this rank's disks of the insertion stream, IDs 1..n in stream order, with their radii.
+
+    Every rank reads the stream (:func:`_insertion_stream`) one chunk at a time but passes
+    ``create_atoms`` only the disks whose centre lies in its sub-domain widened by a hair;
+    LAMMPS keeps those the rank owns by its own rule (``lo <= x < hi`` after the periodic
+    remap), so a centre on a sub-domain boundary lands on exactly one rank, and every rank ends
+    with the coordinates, IDs and local order that one call with all n disks on every rank
+    gives. The radii are written into the new local atoms by ID; ghosts receive them from the
+    border exchange of the first minimisation's setup, before its first force evaluation. No
+    array of all n disks exists on any rank. Collective: ``create_atoms`` counts atoms over
+    the ranks, and every rank makes one call per chunk.
+    """
+    hair = 1e-9 * max(cell)
+    lo = np.asarray(eng.lmp.extract_global("sublo")[:2]) - hair
+    hi = np.asarray(eng.lmp.extract_global("subhi")[:2]) + hair
+    for first, radius, pos in _insertion_stream(seed, n, radii, cell):
+        wrapped = np.where(pos >= cell, pos - cell, pos)  # u L can round to L, which LAMMPS maps to 0
+        mine = np.flatnonzero(np.all((wrapped >= lo) & (wrapped < hi), axis=1))
+        xyz = np.column_stack([pos[mine], np.zeros(len(mine))]).ravel()
+        before = int(eng.lmp.extract_global("nlocal"))
+        eng.lmp.create_atoms(len(mine), (first + 1 + mine).tolist(), [1] * len(mine), xyz.tolist())
+        after = int(eng.lmp.extract_global("nlocal"))
+        if after > before:
+            ids = np.asarray(eng.lmp.numpy.extract_atom("id", nelem=after)[before:], np.int64)
+            eng.lmp.numpy.extract_atom("radius", nelem=after)[before:] = radius[ids - 1 - first]
+    if eng.lmp.get_natoms() != n:
+        from .errors import EngineError
+
+        raise EngineError(f"packing setup: created {eng.lmp.get_natoms()} of {n} disks")
 
 
 def _quench(eng, ftol: float) -> int:
@@ -363,6 +387,77 @@ def _next_fraction(history: list[tuple[float, float]], target: float) -> float:
     if loose:
         new = max(new, 0.5 * (max(loose) + phi))
     return new
+
+
+# -- insertion stream (numpy) ----------------------------------------------------------------------
+
+
+CHUNK = 65536  # disks drawn at a time at insertion: memory per rank O(CHUNK + N / P), not O(N)
+
+
+def _chunk_ranges(n: int, limit: int, lo: int = 0):
+    """Index ranges [a, b) covering ``lo .. lo + n - 1`` in order, each at most ``limit`` (>= 128) long.
+
+    They are the blocks of numpy's pairwise summation of n contiguous values (halve, the first
+    half rounded down to a multiple of 8, until a block has at most 128 values) at the first
+    level where they are no longer than ``limit``: :func:`_pairwise_combine` of their
+    ``np.sum`` is ``np.sum`` of the whole, bit for bit (tested against this numpy).
+    """
+    if limit < 128:
+        raise ValueError(f"chunk limit={limit} must be >= 128 (numpy's pairwise block)")
+    if n <= limit:
+        yield lo, lo + n
+        return
+    half = n // 2 - (n // 2) % 8
+    yield from _chunk_ranges(half, limit, lo)
+    yield from _chunk_ranges(n - half, limit, lo + half)
+
+
+def _pairwise_combine(n: int, limit: int, sums) -> float:
+    """``np.sum`` of n values from the sums of their :func:`_chunk_ranges` blocks (an iterator, in order)."""
+    if n <= limit:
+        return float(next(sums))
+    half = n // 2 - (n // 2) % 8
+    first = _pairwise_combine(half, limit, sums)
+    return first + _pairwise_combine(n - half, limit, sums)
+
+
+def _insertion_stream(seed: int, n: int, radii: tuple[float, float], cell=None, *, chunk: int | None = None):
+    """The insertion's random numbers one chunk at a time: (first index, radii, centres or None).
+
+    One ``numpy.random.default_rng(seed)`` stream holds the n radii, uniform in ``radii``, then
+    the n centres, uniform in the cell ``(lx, ly)``, a disk's x and y consecutive (the layout of
+    ``uniform(0, 1, (n, 2))``). Each value takes one 64-bit PCG64 output, so the centres are
+    read by a second generator advanced by n. The chunks are the :func:`_chunk_ranges` blocks of
+    at most ``chunk`` (default :data:`CHUNK`) disks; concatenated they equal the one-shot draws
+    bit for bit, whatever the chunk size. Without ``cell`` only the radii are drawn.
+    """
+    chunk = CHUNK if chunk is None else chunk
+    radius_rng = np.random.default_rng(seed)
+    centre_rng = None
+    if cell is not None:
+        centre_rng = np.random.default_rng(seed)
+        centre_rng.bit_generator.advance(n)
+    for a, b in _chunk_ranges(n, chunk):
+        radius = radius_rng.uniform(radii[0], radii[1], b - a)
+        pos = None if centre_rng is None else centre_rng.uniform(0.0, 1.0, (b - a, 2)) * cell
+        yield a, radius, pos
+
+
+def _radius_totals(seed: int, n: int, radii: tuple[float, float], *, chunk: int | None = None):
+    """(max, mean, sum of squares) of the n insertion radii, equal to numpy's on the whole array.
+
+    Read chunk by chunk; the sums combine the chunks' sums as numpy's pairwise summation does,
+    so the cell size (and with it the packing) is bit for bit the one-shot computation's.
+    """
+    chunk = CHUNK if chunk is None else chunk
+    top, sums, squares = -math.inf, [], []
+    for _, radius, _ in _insertion_stream(seed, n, radii, chunk=chunk):
+        top = max(top, float(radius.max()))
+        sums.append(np.sum(radius))
+        squares.append(np.sum(radius**2))
+    total = _pairwise_combine(n, chunk, iter(sums))
+    return top, total / n, _pairwise_combine(n, chunk, iter(squares))
 
 
 def _atoms(eng):
