@@ -38,6 +38,7 @@ __all__ = [
     "subset",
     "degrees",
     "stream_to_root",
+    "raise_together",
     "size_of",
 ]
 
@@ -282,8 +283,12 @@ def subset(packing, keep: np.ndarray, comm):
     new_index = np.full(packing.rows, -1, np.int64)
     new_index[keep] = start + np.arange(int(keep.sum()))
     b = packing.bonds
-    i_new = new_index[b[:, 0] - packing.part.offset] if len(b) else np.zeros(0, np.int64)
-    j_new = fetch(comm, packing, new_index, b[:, 1]) if len(b) else fetch(comm, packing, new_index, b[:0, 1])
+    lo = packing.part.offset
+    i_new = new_index[b[:, 0] - lo]
+    local = (b[:, 1] >= lo) & (b[:, 1] < lo + packing.rows)
+    j_new = np.empty(len(b), np.int64)
+    j_new[local] = new_index[b[local, 1] - lo]
+    j_new[~local] = fetch(comm, packing, new_index, b[~local, 1])  # only the ends on other ranks
     ok = (i_new >= 0) & (j_new >= 0)
     bonds = np.column_stack([i_new[ok], j_new[ok]])
     return make_part(
@@ -318,6 +323,24 @@ def stream_to_root(comm, block):
         elif rank == 0:
             yield comm.recv(source=k, tag=7301)
         comm.Barrier()
+
+
+def raise_together(error: BaseException | None, comm, root: int = 0) -> None:
+    """Raise ``error`` (known on ``root`` only) on every rank; collective. Nothing without MPI.
+
+    For rank-0 writers fed by every rank: rank 0 keeps receiving after a failure, then all ranks
+    stop here with the same message instead of the others waiting forever.
+    """
+    if size_of(comm) == 1:
+        if error is not None:
+            raise error
+        return
+    message = comm.bcast(None if error is None else f"{type(error).__name__}: {error}", root=root)
+    if message is None:
+        return
+    if error is not None:
+        raise error
+    raise OSError(f"rank {root} failed: {message}")
 
 
 def _offsets(packing_or_offsets):
