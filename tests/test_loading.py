@@ -106,6 +106,92 @@ def test_omega_estimate_is_exact_for_two_disks_and_below_the_bound():
     assert est == pytest.approx(np.sqrt(np.linalg.eigvalsh(K * np.outer(w, w)).max()), rel=1e-6)
 
 
+def test_omega_estimate_is_within_its_tolerance_below_the_exact_top_frequency(pack1k, coeffs1k):
+    """Lanczos (the distributed-ready estimate) against the exact top eigenvalue of M^-1/2 K M^-1/2.
+
+    Stated accuracy ~1e-3 (measured <= 1.4e-3), from below (Lanczos); the former eigsh(tol=1e-2)
+    call was 3.0e-3 low on this packing at Ks = 0.3 Kr (a localised top mode).
+    """
+    import scipy.sparse as sparse
+    from scipy.sparse.linalg import eigsh
+
+    from toolkit.loading import _bond_k, bond_vectors
+
+    for ks, kb in ((0.3, 0.1), (0.0, 0.0)):
+        r = pack1k.mean_radius
+        k = _bond_k(pack1k, Coefficients.single(KR, ks * KR, kb * KR * r**2).for_packing(()))
+        m = np.full(pack1k.n, 3.0)
+        inertia = 0.5 * m * pack1k.radius**2
+        d, _ = bond_vectors(pack1k)
+        i, j = pack1k.bonds.T
+        dof = np.column_stack([3 * i, 3 * i + 1, 3 * i + 2, 3 * j, 3 * j + 1, 3 * j + 2])
+        w = np.column_stack([m, m, inertia]).ravel() ** -0.5
+        H = bond_stiffness_matrices(d, k) * w[dof][:, :, None] * w[dof][:, None, :]
+        rows, cols = np.repeat(dof, 6, axis=1).ravel(), np.tile(dof, (1, 6)).ravel()
+        A = sparse.csr_matrix((H.ravel(), (rows, cols)), shape=(3 * pack1k.n,) * 2)
+        exact = np.sqrt(eigsh(A, k=1, which="LA", tol=1e-12, ncv=60, return_eigenvectors=False)[0])
+        est = omega_max_estimate(pack1k, k, m, inertia)
+        assert -1.5e-3 < est / exact - 1 <= 1e-12, f"ks={ks}: {est / exact - 1:.2e}"
+        assert omega_max_bound(pack1k, k, m, inertia) >= exact
+
+
+def _data_file_as_before(path, p):
+    """The committed writer's loop (before distributed packings), as the format reference."""
+    from toolkit.packing_store import bond_pair_types
+
+    n_phases = len(p.phase_names)
+    types, btypes = p.phase + 1, bond_pair_types(p.phase, p.bonds, n_phases)
+    half = float(np.mean(p.radius))
+    (xlo, xhi, ylo, yhi), lines = p.box, []
+    lines.append(f"rve-toolkit packing: {p.n} disks, {len(p.bonds)} bonds (SI units, 2D)\n\n")
+    lines.append(f"{p.n} atoms\n{n_phases} atom types\n")
+    lines.append(f"{len(p.bonds)} bonds\n{n_phases * (n_phases + 1) // 2} bond types\n")
+    lines.append(f"# max bonds per atom: {int(p.bonds_per_disk().max())}\n\n")
+    lines.append(f"{xlo:.17g} {xhi:.17g} xlo xhi\n{ylo:.17g} {yhi:.17g} ylo yhi\n")
+    lines.append(f"{-half:.17g} {half:.17g} zlo zhi\n\n")
+    lines.append("Atoms # bpm/sphere\n\n")
+    rows = np.column_stack([np.arange(1, p.n + 1), types, 2.0 * p.radius, p.x, p.y])
+    for i, t, d, x, y in rows:
+        lines.append(f"{int(i)} 0 {int(t)} {d:.17g} 1.0 {x:.17g} {y:.17g} 0.0\n")
+    lines.append("\nBonds\n\n")
+    for k, ((i, j), t) in enumerate(zip(p.bonds, btypes, strict=True), start=1):
+        lines.append(f"{k} {int(t)} {int(i) + 1} {int(j) + 1}\n")
+    path.write_text("".join(lines))
+
+
+def test_exact_mean_is_correctly_rounded_for_any_split():
+    from fractions import Fraction
+
+    from toolkit.packing_store import _exact_mean
+
+    rng = np.random.default_rng(6)
+    for v in (rng.uniform(0.8e-4, 1.33e-4, 4001), rng.normal(0, 1, 999) * 10.0 ** rng.integers(-5, 5, 999)):
+        v[::7] = 0.0
+        exact = float(sum(Fraction(float(a)) for a in v) / len(v))
+        assert _exact_mean(v, len(v)) == exact
+    assert _exact_mean(np.zeros(3), 3) == 0.0
+
+
+def test_data_file_is_written_as_before(tmp_path, pack1k):
+    """Same bytes as the former per-line writer, but for the z extent: the exactly rounded mean
+    radius now (the same for any number of ranks) where numpy's mean may differ by an ulp."""
+    from toolkit.packing_store import write_data
+
+    rng = np.random.default_rng(5)
+    p = replace(pack1k, phase=rng.integers(0, 3, pack1k.n).astype(np.int32), phase_names=("a", "b", "c"))
+    write_data(tmp_path / "new.data", p)
+    _data_file_as_before(tmp_path / "old.data", p)
+    new = (tmp_path / "new.data").read_text().splitlines()
+    old = (tmp_path / "old.data").read_text().splitlines()
+    assert len(new) == len(old)
+    differ = [k for k, (a, b) in enumerate(zip(new, old, strict=True)) if a != b]
+    assert all(new[k].endswith("zlo zhi") for k in differ)
+    for k in differ:
+        a, b = (float(v) for v in new[k].split()[1:2]), (float(v) for v in old[k].split()[1:2])
+        assert next(a) == pytest.approx(next(b), rel=3e-16)
+    assert not [f for f in tmp_path.iterdir() if f.name.startswith(".")]  # nothing left behind
+
+
 def test_density_scaling_equalises_phases_and_damping_rates(pack1k):
     rng = np.random.default_rng(1)
     p = replace(pack1k, phase=(rng.random(pack1k.n) < 0.4).astype(np.int32), phase_names=("soft", "hard"))

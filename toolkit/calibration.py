@@ -316,7 +316,7 @@ def measure_table(spec, *, ks_grid=KS_GRID, kb_ratio=KB_RATIO, protocol=None, co
 
     t0 = time.perf_counter()
     packing = make_packing(spec, comm=comm)
-    r_mean = float(packing.radius.mean())
+    r_mean = packing.mean_radius  # a whole-packing total, also for a distributed packing
     kr = 1.0e9  # any value: the response is linear in Kr
     k_over, mu_over, aniso = [], [], []
     for ks in ks_grid:

@@ -61,9 +61,12 @@ Protocol (why a relaxation takes ~100 steps)
   naming the residuals reached; kinetic energy above the elastic energy the strain step put in
   (impossible with damping) or NaN raises it as an instability; lost atoms are a LAMMPS error.
 
-Under MPI every rank runs the same calls; rank 0 writes the run folder, all ranks read it after a
-barrier, and every reduction (stress, residuals) is an allreduce, so all ranks return the same
-tensor.
+Under MPI every rank runs the same calls on its own block of the packing (:mod:`toolkit.blocks`;
+a whole packing is distributed first, so one mechanism serves both): the dynamics are planned
+from per-rank sums, reductions and a distributed Lanczos iteration, the data file is streamed
+through rank 0, which writes the run folder; all ranks read it (LAMMPS distributes the atoms
+itself), and every reduction (stress, residuals) is an allreduce, so all ranks return the same
+tensor. No per-disk or per-bond array is gathered on one rank.
 """
 
 from __future__ import annotations
@@ -79,7 +82,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import decks
+from . import blocks, decks
 from .coefficients import BondStiffness, Coefficients
 from .errors import ConvergenceError, EngineError, InputError
 from .packing_store import Packing, bond_pair_types, write_data
@@ -212,30 +215,121 @@ class Dynamics:
 
 
 # -- packing geometry ----------------------------------------------------------------------------
+#
+# Every function below takes a whole packing or this rank's block of a distributed one
+# (toolkit.blocks) and the same code serves both: per-disk arrays are this rank's rows, per-bond
+# arrays this rank's bonds, the remote end of a bond is read with blocks.fetch and sums into it
+# go back with blocks.scatter_add. Whole packings make no collective call (comm is not used).
 
 
-def packing_types(packing: Packing) -> tuple[np.ndarray, int, tuple[str, ...]]:
+def _comm(packing: Packing, comm):
+    """The communicator the exchanges of ``packing`` use: None for a whole packing."""
+    if packing.part is None:
+        return None
+    if comm is None:
+        raise InputError("a distributed packing (one rank's block) needs its communicator: pass comm")
+    return comm
+
+
+def _sum(value, comm):
+    """Sum over ranks of a scalar or small array, in rank order: the same bits on every rank."""
+    if comm is None:
+        return value
+    parts = comm.allgather(value)
+    return np.sum(np.stack([np.asarray(p, float) for p in parts]), axis=0) if np.ndim(value) else sum(parts)
+
+
+def _max(value, comm):
+    return value if comm is None else max(comm.allgather(value))
+
+
+def _min_array(values: np.ndarray, comm) -> np.ndarray:
+    return values if comm is None else np.min(np.stack(comm.allgather(values)), axis=0)
+
+
+class _Ends:
+    """Both ends of this rank's bonds: the first is an own row, the second an own row or a ghost.
+
+    ``i`` are own rows; ``slot`` indexes own rows followed by ``ghosts``, the distinct remote
+    second ends (global rows). :meth:`extend` appends the ghosts' values to per-row values (one
+    fetch), :meth:`add` returns the per-row sums of per-bond weights at both ends (one
+    scatter_add). Collective for a distributed packing, plain numpy for a whole one.
+    """
+
+    def __init__(self, packing: Packing, comm):
+        self.packing, self.comm = packing, _comm(packing, comm)
+        b = packing.bonds
+        offset = packing.part.offset if packing.part is not None else 0
+        self.rows = packing.rows
+        self.i = b[:, 0] - offset
+        self.j = b[:, 1]
+        if self.comm is None:
+            self.ghosts = np.zeros(0, np.int64)
+            self.slot = self.j
+        else:
+            own = (self.j >= offset) & (self.j < offset + self.rows)
+            self.ghosts, inverse = np.unique(self.j[~own], return_inverse=True)
+            self.slot = np.empty(len(b), np.int64)
+            self.slot[own] = self.j[own] - offset
+            self.slot[~own] = self.rows + inverse.ravel()
+
+    def extend(self, values: np.ndarray) -> np.ndarray:
+        """``values`` (own rows, any trailing shape) followed by their values at the ghosts."""
+        values = np.asarray(values)
+        if self.comm is None:
+            return values
+        return np.concatenate([values, blocks.fetch(self.comm, self.packing, values, self.ghosts)])
+
+    def at_j(self, values: np.ndarray) -> np.ndarray:
+        """Per-disk ``values`` (own rows) at the second end of every bond."""
+        return self.extend(values)[self.slot]
+
+    def add(self, at_i: np.ndarray, at_j: np.ndarray) -> np.ndarray:
+        """Per own row: the sum of ``at_i`` over its bonds as first end plus ``at_j`` as second."""
+        rows = self.rows
+        first = np.bincount(self.i, at_i, rows) if len(self.i) else np.zeros(rows)
+        second = np.bincount(self.slot, at_j, rows + len(self.ghosts)) if len(self.i) else np.zeros(rows)
+        if self.comm is not None:
+            second = second[:rows] + blocks.scatter_add(
+                self.comm, self.packing, self.ghosts, second[rows:], rows
+            )
+        return first + second[:rows]
+
+    def dof_offsets(self) -> tuple[int, ...]:
+        return tuple(3 * o for o in self.packing.part.offsets)
+
+    def ghost_dofs(self) -> np.ndarray:
+        return (3 * self.ghosts[:, None] + np.arange(3)).ravel()
+
+
+def packing_types(packing: Packing, comm=None) -> tuple[np.ndarray, int, tuple[str, ...]]:
     """LAMMPS atom types (1-based) per disk, number of phases, phase names, as write_data uses them.
 
-    An untagged packing (phase -1 or no phase names) is one phase, all atoms of type 1.
+    An untagged packing (phase -1 or no phase names) is one phase, all atoms of type 1. Per-disk
+    types are this rank's rows of a distributed packing (collective: two reductions).
     """
-    tagged = packing.phase.min(initial=0) >= 0 and len(packing.phase_names) > 0
+    comm = _comm(packing, comm)
+    names = tuple(packing.phase_names)
+    tagged = len(names) > 0 and _min_array(np.array([packing.phase.min(initial=0)]), comm)[0] >= 0
     if tagged:
-        if packing.phase.max(initial=0) >= len(packing.phase_names):
-            raise InputError(
-                f"packing: phase index {packing.phase.max()} but only {len(packing.phase_names)} phase names"
-            )
-        return packing.phase.astype(np.int64) + 1, len(packing.phase_names), tuple(packing.phase_names)
-    return np.ones(packing.n, np.int64), 1, ()
+        top = int(_max(int(packing.phase.max(initial=0)), comm))
+        if top >= len(names):
+            raise InputError(f"packing: phase index {top} but only {len(names)} phase names")
+        return packing.phase.astype(np.int64) + 1, len(names), names
+    return np.ones(packing.rows, np.int64), 1, ()
 
 
-def bond_vectors(packing: Packing) -> tuple[np.ndarray, np.ndarray]:
-    """Minimum-image bond vectors x_i - x_j, (M, 2) m, and lengths (M,) m."""
+def _vectors(packing: Packing, ends: _Ends) -> tuple[np.ndarray, np.ndarray]:
     lx, ly = packing.lengths
-    i, j = packing.bonds[:, 0], packing.bonds[:, 1]
-    d = np.column_stack([packing.x[i] - packing.x[j], packing.y[i] - packing.y[j]])
+    xy = np.column_stack([packing.x, packing.y])
+    d = xy[ends.i] - ends.at_j(xy)
     d -= np.array([lx, ly]) * np.round(d / np.array([lx, ly]))
     return d, np.hypot(d[:, 0], d[:, 1])
+
+
+def bond_vectors(packing: Packing, comm=None) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum-image bond vectors x_i - x_j, (M, 2) m, and lengths (M,) m (this rank's bonds)."""
+    return _vectors(packing, _Ends(packing, comm))
 
 
 def bond_stiffness_matrices(d: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -268,115 +362,268 @@ def bond_stiffness_matrices(d: np.ndarray, k: np.ndarray) -> np.ndarray:
     )
 
 
-def _assembled(packing: Packing, k: np.ndarray, mass: np.ndarray, inertia: np.ndarray):
-    """Bond stiffness blocks (M, 6, 6), their DOF indices (M, 6), and the DOF weights M^-1/2 (3N,)."""
-    if not len(packing.bonds):
-        raise InputError("packing has no bonds: nothing to load")
-    d, _ = bond_vectors(packing)
-    K = bond_stiffness_matrices(d, k)
-    i, j = packing.bonds[:, 0], packing.bonds[:, 1]
-    dof = np.column_stack([3 * i, 3 * i + 1, 3 * i + 2, 3 * j, 3 * j + 1, 3 * j + 2])
-    w = np.column_stack([mass, mass, inertia]).ravel() ** -0.5
-    return K, dof, w
+class _Network:
+    """M^-1/2 K M^-1/2 of this rank's bonds: blocks (M, 6, 6) on own-or-ghost DOFs (3 per disk).
+
+    The matrix-vector product of the whole network is distributed: each rank applies its bonds'
+    blocks to its own entries and its ghosts' (one fetch), keeps the sums into its own rows and
+    sends those into remote rows to their owners (one scatter_add).
+    """
+
+    def __init__(self, packing: Packing, ends: _Ends, d: np.ndarray, k: np.ndarray, mass, inertia):
+        if not packing.n_bonds:
+            raise InputError("packing has no bonds: nothing to load")
+        self.ends, self.rows = ends, packing.rows
+        w = ends.extend(np.column_stack([mass, mass, inertia]) ** -0.5).ravel()
+        i, s = ends.i, ends.slot
+        self.dof = np.column_stack([3 * i, 3 * i + 1, 3 * i + 2, 3 * s, 3 * s + 1, 3 * s + 2])
+        wd = w[self.dof]
+        self.H = bond_stiffness_matrices(d, k) * wd[:, :, None] * wd[:, None, :]
+        self.size = 3 * (self.rows + len(ends.ghosts))
+        self.flat = self.dof.ravel()
+        self.matrix = self._blocks(i, s)
+
+    def _blocks(self, i: np.ndarray, s: np.ndarray):
+        """The 3 x 3 block-sparse matrix of the bonds on own-or-ghost disks (one block per disk and
+        two per bond; 3 x faster products than applying the bonds' 6 x 6 blocks one by one)."""
+        import scipy.sparse as sparse
+
+        n, H = self.size // 3, self.H
+        diag = np.empty((n, 3, 3))
+        for a in range(3):
+            for c in range(3):
+                diag[:, a, c] = np.bincount(i, H[:, a, c], n) + np.bincount(s, H[:, 3 + a, 3 + c], n)
+        row = np.concatenate([np.arange(n), i, s])
+        col = np.concatenate([np.arange(n), s, i])
+        order = np.lexsort((col, row))
+        data = np.concatenate([diag, H[:, :3, 3:], H[:, 3:, :3]])[order]
+        indptr = np.searchsorted(row[order], np.arange(n + 1))
+        return sparse.bsr_matrix((data, col[order], indptr), shape=(self.size, self.size))
+
+    def _own(self, z: np.ndarray) -> np.ndarray:
+        """Per-DOF sums over own-or-ghost slots -> own DOFs (ghost parts sent to their owners)."""
+        own = 3 * self.rows
+        if self.ends.comm is None:
+            return z[:own]
+        e = self.ends
+        return z[:own] + blocks.scatter_add(e.comm, e.dof_offsets(), e.ghost_dofs(), z[own:], own)
+
+    def matvec(self, x: np.ndarray) -> np.ndarray:
+        """H x for x this rank's DOFs (3 rows,) (collective)."""
+        xe = self.ends.extend(x.reshape(-1, 3)).ravel()
+        return self._own(self.matrix @ xe)  # scipy's own loops, not BLAS: no threads to oversubscribe
+
+    def gershgorin(self) -> float:
+        """Largest absolute row sum of H over all ranks (blocks of different bonds added in |.|)."""
+        rowsum = np.abs(self.H).sum(axis=2)
+        total = self._own(np.bincount(self.flat, rowsum.ravel(), self.size))
+        return float(_max(float(total.max(initial=0.0)), self.ends.comm))
 
 
-def omega_max_bound(packing: Packing, k: np.ndarray, mass: np.ndarray, inertia: np.ndarray) -> float:
+def omega_max_bound(
+    packing: Packing, k: np.ndarray, mass: np.ndarray, inertia: np.ndarray, *, comm=None
+) -> float:
     """Upper bound of the highest angular frequency of the bonded network, rad/s.
 
     Gershgorin's theorem on M^-1/2 K M^-1/2 (K the assembled bond stiffness of
     :func:`bond_stiffness_matrices`, M the disk masses and disc inertias): the largest
     eigenvalue is at most the largest absolute row sum. Blocks of different bonds are summed in
     absolute value, which only loosens the bound (measured 1.3-1.6 x the true value on random
-    packings).
+    packings). A distributed packing's row sums meet at the rows' owners; the maximum is over
+    all ranks (collective).
 
     Parameters
     ----------
     packing : Packing
+        Whole, or this rank's block (then ``comm``).
     k : (M, 3) ndarray
-        Kr, Ks, Kb per bond.
+        Kr, Ks, Kb per bond (this rank's bonds).
     mass, inertia : (N,) ndarray
-        kg and kg m^2 (per unit thickness).
+        kg and kg m^2 (per unit thickness), this rank's rows.
     """
-    K, dof, w = _assembled(packing, k, mass, inertia)
-    H = np.abs(K) * w[dof][:, :, None] * w[dof][:, None, :]
-    total = np.zeros(3 * packing.n)
-    np.add.at(total, dof, H.sum(axis=2))
-    return float(np.sqrt(total.max()))
+    ends = _Ends(packing, comm)
+    net = _Network(packing, ends, _vectors(packing, ends)[0], k, mass, inertia)
+    return float(np.sqrt(net.gershgorin()))
 
 
-def omega_max_estimate(packing: Packing, k: np.ndarray, mass: np.ndarray, inertia: np.ndarray) -> float:
-    """Highest angular frequency of the bonded network (Lanczos on M^-1/2 K M^-1/2), rad/s.
+#: Lanczos steps before the first convergence test (ARPACK's ncv for eigsh(k=1): 20)
+_LANCZOS_FIRST = 20
+_LANCZOS_MAX = 1000
+#: residual tolerance of the top Ritz value, relative. The eigsh call this replaces had tol 1e-2 but
+#: tested only at the end of each 20-step cycle (21-31 products). Tested at every step, 2e-3 is as
+#: accurate or more on every packing measured (1k and 4k disks, Ks/Kr 0-1, Kb 0-R^2/3 Kr: error
+#: 8e-6-1.4e-3, eigsh 4e-5-3.0e-3) at 21-48 products; 3e-3 stopped on a localised top mode's
+#: neighbour 3e-3 low, as eigsh did
+_LANCZOS_TOL = 2e-3
 
-    Deterministic (fixed start vector), accurate to ~1e-3 (ARPACK tol 1e-2 on the eigenvalue;
-    measured within 0.05 % at 4k-64k disks, ~1 s at 64k) and capped by :func:`omega_max_bound`.
-    Lanczos approaches the top eigenvalue from below, which the time step's safety factor covers.
+
+def _start_vector(first: int, count: int) -> np.ndarray:
+    """Entries ``first .. first + count - 1`` of ``default_rng(0).standard_normal(3 N)``.
+
+    The start vector does not depend on the number of ranks; no rank draws more than a chunk at
+    a time (the draws before ``first`` are skipped chunk by chunk).
     """
-    import scipy.sparse as sparse
-    from scipy.sparse.linalg import ArpackNoConvergence, eigsh
+    rng = np.random.default_rng(0)
+    while first > 0:
+        step = min(first, 1 << 20)
+        rng.standard_normal(step)
+        first -= step
+    return rng.standard_normal(count)
 
-    bound = omega_max_bound(packing, k, mass, inertia)
-    K, dof, w = _assembled(packing, k, mass, inertia)
-    rows = np.repeat(dof, 6, axis=1).ravel()
-    cols = np.tile(dof, (1, 6)).ravel()
-    vals = (K * w[dof][:, :, None] * w[dof][:, None, :]).ravel()
-    H = sparse.csr_matrix((vals, (rows, cols)), shape=(3 * packing.n, 3 * packing.n))
-    v0 = np.random.default_rng(0).standard_normal(3 * packing.n)
-    try:
-        lam = eigsh(H, k=1, which="LA", v0=v0, tol=1e-2, return_eigenvectors=False, maxiter=5000)[0]
-    except ArpackNoConvergence:  # pragma: no cover - fall back to the bound
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """This rank's part of a dot product, without BLAS (whose threads oversubscribe the cores MPI
+    ranks already fill: 4 x slower at 2 ranks on 2 cores)."""
+    return float(np.einsum("i,i->", a, b))
+
+
+def _lanczos_top(net: _Network, v: np.ndarray, size: int, *, tol: float = _LANCZOS_TOL) -> float:
+    """Largest eigenvalue of the symmetric ``net`` by Lanczos from ``v``; nan if not converged.
+
+    ARPACK's acceptance test of ``eigsh(k=1, which="LA", tol=tol)``, applied at every step after
+    ``_LANCZOS_FIRST`` steps (ARPACK's first factorisation): the top Ritz value theta of the
+    tridiagonal T_m is accepted when its residual beta_m |s_m| <= tol * theta, s the Ritz vector
+    of T_m. The
+    Krylov space is not restarted (three vectors are kept, no reorthogonalisation: lost
+    orthogonality only duplicates converged Ritz values, the top one still approaches the
+    largest eigenvalue from below). An invariant subspace (beta ~ 0, or m = size) ends it with
+    the exact value. Reductions are in rank order, so every rank takes the same decisions.
+    """
+    from scipy.linalg import eigh_tridiagonal
+
+    comm = net.ends.comm
+    v = v / np.sqrt(_sum(_dot(v, v), comm))
+    v_prev = np.zeros_like(v)
+    alphas: list[float] = []
+    betas: list[float] = []
+    beta = scale = 0.0
+    floor = np.finfo(float).eps ** (2.0 / 3.0)
+    for m in range(1, _LANCZOS_MAX + 1):
+        w = net.matvec(v) - beta * v_prev
+        alpha = _sum(_dot(w, v), comm)
+        w -= alpha * v
+        beta = float(np.sqrt(_sum(_dot(w, w), comm)))
+        alphas.append(alpha)
+        betas.append(beta)
+        scale = max(scale, abs(alpha) + beta)
+        broke = beta <= 1e-13 * scale
+        if broke or m >= min(_LANCZOS_FIRST, size):
+            if m == 1:
+                theta, last = alpha, 1.0
+            else:
+                ev, vec = eigh_tridiagonal(alphas, betas[:-1], select="i", select_range=(m - 1, m - 1))
+                theta, last = float(ev[0]), abs(float(vec[-1, 0]))
+            if broke or m >= size or beta * last <= tol * max(abs(theta), floor):
+                log.debug("Lanczos: top eigenvalue %.6g after %d steps", theta, m)
+                return theta
+        v_prev, v = v, w / beta
+    return float("nan")  # pragma: no cover - the caller falls back to the bound
+
+
+def _omega_estimate(net: _Network, packing: Packing, bound: float) -> float:
+    first = 3 * (packing.part.offset if packing.part is not None else 0)
+    lam = _lanczos_top(net, _start_vector(first, 3 * packing.rows), 3 * packing.n)
+    if not np.isfinite(lam):  # pragma: no cover - not converged: fall back to the bound
         return bound
     return float(min(np.sqrt(max(lam, 0.0)), bound))
 
 
-def _bond_k(packing: Packing, types: list[BondStiffness]) -> np.ndarray:
-    _, n_phases, names = packing_types(packing)
+def omega_max_estimate(
+    packing: Packing, k: np.ndarray, mass: np.ndarray, inertia: np.ndarray, *, comm=None
+) -> float:
+    """Highest angular frequency of the bonded network (Lanczos on M^-1/2 K M^-1/2), rad/s.
+
+    Deterministic (fixed start vector, the same for any number of ranks: the one the former
+    ``eigsh`` call used) and accurate to ~1e-3: Lanczos with ARPACK's acceptance test on the
+    eigenvalue (tol 2e-3, see ``_LANCZOS_TOL``; measured 8e-6-1.4e-3 below the exact value on 1k
+    and 4k random packings, as accurate as the former ``eigsh(tol=1e-2)`` or more in every case,
+    21-48 matrix-vector products); capped by :func:`omega_max_bound`. The
+    matrix-vector product is distributed for a distributed packing (collective, every rank
+    calls it with its rows and bonds); nothing is gathered. Lanczos approaches the top eigenvalue
+    from below, which the time step's safety factor covers.
+    """
+    ends = _Ends(packing, comm)
+    net = _Network(packing, ends, _vectors(packing, ends)[0], k, mass, inertia)
+    return _omega_estimate(net, packing, float(np.sqrt(net.gershgorin())))
+
+
+def _pair_types(pi: np.ndarray, pj: np.ndarray, n_phases: int) -> np.ndarray:
+    """:func:`bond_pair_types` from the phases of the two ends of each bond."""
+    m = len(pi)
+    pairs = np.column_stack([np.arange(m), m + np.arange(m)])
+    return bond_pair_types(np.concatenate([pi, pj]), pairs, n_phases)
+
+
+def _bond_k(
+    packing: Packing, types: list[BondStiffness], comm=None, *, ends: _Ends | None = None
+) -> np.ndarray:
+    ends = ends if ends is not None else _Ends(packing, comm)
+    _, n_phases, names = packing_types(packing, ends.comm)
     if names:
-        bt = bond_pair_types(packing.phase, packing.bonds, n_phases)
+        bt = _pair_types(packing.phase[ends.i], ends.at_j(packing.phase), n_phases)
     else:
         bt = np.ones(len(packing.bonds), np.int64)
     table = np.array([t.as_tuple() for t in types])
     return table[bt - 1]
 
 
-def plan_dynamics(packing: Packing, bond_types: list[BondStiffness], protocol: LoadProtocol) -> Dynamics:
-    """Density-scaled masses, damping and time step for relaxing ``packing`` (module notes)."""
-    atom_type, n_types, _ = packing_types(packing)
-    k = _bond_k(packing, bond_types)
-    _, L = bond_vectors(packing)
+def plan_dynamics(
+    packing: Packing, bond_types: list[BondStiffness], protocol: LoadProtocol, *, comm=None
+) -> Dynamics:
+    """Density-scaled masses, damping and time step for relaxing ``packing`` (module notes).
+
+    A distributed packing (``packing.part``): collective over ``comm``; per-disk sums meet at the
+    rows' owners, per-type means and extremes are reductions, and every rank returns the same
+    :class:`Dynamics`.
+    """
+    ends = _Ends(packing, comm)
+    k = _bond_k(packing, bond_types, ends=ends)
+    return _plan(packing, ends, k, _vectors(packing, ends), protocol)
+
+
+def _plan(packing: Packing, ends: _Ends, k: np.ndarray, vectors, protocol: LoadProtocol) -> Dynamics:
+    comm = ends.comm
+    d, L = vectors
+    atom_type, n_types, _ = packing_types(packing, comm)
     r = packing.radius
-    i, j = packing.bonds[:, 0], packing.bonds[:, 1]
     # local stiffness each disk sees: translation trace Kr + Ks, rotation Ks L^2/4 + Kb over I/m = R^2/2
-    kt = np.bincount(i, k[:, 0] + k[:, 1], packing.n) + np.bincount(j, k[:, 0] + k[:, 1], packing.n)
+    kt_ = k[:, 0] + k[:, 1]
+    kt = ends.add(kt_, kt_)
     kr_ = k[:, 1] * L**2 / 4 + k[:, 2]
-    krot = (np.bincount(i, kr_, packing.n) + np.bincount(j, kr_, packing.n)) / (0.5 * r**2)
+    krot = ends.add(kr_, kr_) / (0.5 * r**2)
     local = np.maximum(kt, krot)
     bonded = local > 0
+    t0 = atom_type - 1
+    # per type: sum and count of the bonded disks' stiffness, count and sum of R^2 of all disks
+    stats = _sum(
+        np.concatenate(
+            [
+                np.bincount(t0, np.where(bonded, local, 0.0), n_types),
+                np.bincount(t0, bonded.astype(float), n_types),
+                np.bincount(t0, None, n_types).astype(float),
+                np.bincount(t0, r**2, n_types),
+            ]
+        ),
+        comm,
+    ).reshape(4, n_types)
+    s_local, c_bonded, c_all, s_r2 = stats
     # omega0 = 1 rad/s: m = stiffness / omega0^2; a phase without bonded disks gets the mean
-    masses = np.full(n_types, float(local[bonded].mean()) if bonded.any() else 1.0)
-    for t in range(1, n_types + 1):
-        sel = (atom_type == t) & bonded
-        if sel.any():
-            masses[t - 1] = float(local[sel].mean())
-    m = masses[atom_type - 1]
+    default = float(s_local.sum() / c_bonded.sum()) if c_bonded.sum() > 0 else 1.0
+    masses = np.where(c_bonded > 0, s_local / np.maximum(c_bonded, 1), default)
+    m = masses[t0]
     inertia = 0.5 * m * r**2
-    omega = omega_max_estimate(packing, k, m, inertia)
-    bound = omega_max_bound(packing, k, m, inertia)
+    net = _Network(packing, ends, d, k, m, inertia)
+    bound = float(np.sqrt(net.gershgorin()))
+    omega = _omega_estimate(net, packing, bound)
     dt = protocol.dt_safety * 2.0 / omega
     gamma_t = tuple(float(protocol.damping * omega * mt) for mt in masses)
-    r2 = np.array(
-        [
-            np.mean(r[atom_type == t] ** 2) if (atom_type == t).any() else np.mean(r**2)
-            for t in range(1, n_types + 1)
-        ]
-    )
+    r2 = np.where(c_all > 0, s_r2 / np.maximum(c_all, 1), s_r2.sum() / packing.n)
     # fix viscous/sphere is per type, so the rate is damping_rot * omega * <R^2> / R^2 per disk; cap it
     # at 0.5 / dt for the smallest disk of the type (explicit damping needs rate * dt < 2)
-    r2_min = np.array(
-        [
-            np.min(r[atom_type == t] ** 2) if (atom_type == t).any() else q
-            for t, q in zip(range(1, n_types + 1), r2, strict=True)
-        ]
-    )
+    r2_min = np.full(n_types, np.inf)
+    np.minimum.at(r2_min, t0, r**2)
+    r2_min = _min_array(r2_min, comm)
+    r2_min = np.where(c_all > 0, r2_min, r2)
     gamma_r = tuple(
         float(min(protocol.damping_rot * omega * q, 0.5 / dt * q_min) * mt * 0.5)
         for mt, q, q_min in zip(masses, r2, r2_min, strict=True)
@@ -384,9 +631,16 @@ def plan_dynamics(packing: Packing, bond_types: list[BondStiffness], protocol: L
     return Dynamics(tuple(float(x) for x in masses), gamma_t, gamma_r, float(dt), omega, bound)
 
 
-def system_settings(packing: Packing, coefficients: Coefficients, protocol: LoadProtocol) -> tuple:
-    """(SystemSettings, Dynamics) for ``packing`` with ``coefficients`` under ``protocol``."""
-    atom_type, n_types, names = packing_types(packing)
+def system_settings(
+    packing: Packing, coefficients: Coefficients, protocol: LoadProtocol, *, comm=None
+) -> tuple:
+    """(SystemSettings, Dynamics) for ``packing`` with ``coefficients`` under ``protocol``.
+
+    Collective for a distributed packing (bond lengths and sums are reductions over ranks).
+    """
+    ends = _Ends(packing, comm)
+    comm = ends.comm
+    atom_type, n_types, names = packing_types(packing, comm)
     bond_types = coefficients.for_packing(names)
     if names:
         labels = [f"{names[a]}-{names[b]}" for a in range(n_types) for b in range(a, n_types)]
@@ -394,9 +648,15 @@ def system_settings(packing: Packing, coefficients: Coefficients, protocol: Load
     else:
         only = next(iter(coefficients.phases))
         labels, atom_labels = [f"{only}-{only}"], [only]
-    dyn = plan_dynamics(packing, bond_types, protocol)
-    k = _bond_k(packing, bond_types)
-    _, L = bond_vectors(packing)
+    if not packing.n_bonds:
+        raise InputError("packing has no bonds: nothing to load")
+    k = _bond_k(packing, bond_types, ends=ends)
+    vectors = _vectors(packing, ends)
+    L = vectors[1]
+    dyn = _plan(packing, ends, k, vectors, protocol)
+    l_max = float(_max(float(L.max(initial=0.0)), comm))
+    kl_sum, e_scale = _sum(np.array([np.sum(k[:, 0] * L), np.sum(0.5 * (k[:, 0] + k[:, 1]) * L**2)]), comm)
+    r_mean = packing.mean_radius
     settings = decks.SystemSettings(
         bond_types=bond_types,
         bond_labels=labels,
@@ -404,12 +664,12 @@ def system_settings(packing: Packing, coefficients: Coefficients, protocol: Load
         gamma_t=dyn.gamma_t,
         gamma_r=dyn.gamma_r,
         timestep=dyn.timestep,
-        pair_cutoff=1.02 * float(L.max()),
-        skin=0.1 * float(packing.radius.mean()),
-        comm_cutoff=1.5 * float(L.max()) + 0.1 * float(packing.radius.mean()),
-        kl_mean=float(np.mean(k[:, 0] * L)),
-        e_scale=float(np.sum(0.5 * (k[:, 0] + k[:, 1]) * L**2)),
-        r_mean=float(packing.radius.mean()),
+        pair_cutoff=1.02 * l_max,
+        skin=0.1 * r_mean,
+        comm_cutoff=1.5 * l_max + 0.1 * r_mean,
+        kl_mean=float(kl_sum / packing.n_bonds),
+        e_scale=float(e_scale),
+        r_mean=r_mean,
         contacts=protocol.contacts,
         atom_labels=atom_labels,
         damping_rate=protocol.damping,
@@ -432,17 +692,59 @@ def _strains(protocol: LoadProtocol) -> tuple[float, ...]:
     return (protocol.strain, -protocol.strain) if protocol.central else (protocol.strain,)
 
 
-def write_run_folder(
-    folder: str | os.PathLike, packing: Packing, coefficients: Coefficients, protocol: LoadProtocol
-):
-    """Write load.lmp, relax.lmp, packing.data, system.lmp and run_lmp.sh into ``folder`` (rank 0 only).
+def _agree(error: BaseException | None, comm, what: str) -> None:
+    """Raise ``error`` of rank 0 on every rank (the others raise an InputError quoting it)."""
+    if blocks.size_of(comm) == 1:
+        if error is not None:
+            raise error
+        return
+    message = comm.bcast(None if error is None else f"{type(error).__name__}: {error}", root=0)
+    if error is not None:
+        raise error
+    if message is not None:
+        raise InputError(f"rank 0 failed to {what}: {message}")
 
-    Returns the :class:`Dynamics` used.
+
+def write_run_folder(
+    folder: str | os.PathLike,
+    packing: Packing,
+    coefficients: Coefficients,
+    protocol: LoadProtocol,
+    *,
+    comm=None,
+):
+    """Write load.lmp, relax.lmp, packing.data, system.lmp and run_lmp.sh into ``folder``.
+
+    Collective with ``comm`` of more than one rank (every rank calls it; a whole packing is
+    distributed first): the dynamics are planned together, the data file is streamed through
+    rank 0 (:func:`~toolkit.packing_store.write_data`), rank 0 writes the small files, and an
+    error on rank 0 is raised on every rank. Without ``comm`` the caller writes everything.
+
+    Returns the :class:`Dynamics` used (the same on every rank).
     """
+    packing = blocks.distribute(packing, comm)
+    comm = comm if packing.part is not None else None
+    root = comm is None or comm.Get_rank() == 0
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    settings, dyn = system_settings(packing, coefficients, protocol)
-    write_data(folder / "packing.data", packing)
+    error = None
+    if root:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except Exception as exc:  # noqa: BLE001 - every rank must hear of it
+            error = exc
+    _agree(error, comm, "create the run folder")
+    settings, dyn = system_settings(packing, coefficients, protocol, comm=comm)
+    write_data(folder / "packing.data", packing, comm=comm)
+    if root:
+        try:
+            _write_decks(folder, settings, protocol)
+        except Exception as exc:  # noqa: BLE001
+            error = exc
+    _agree(error, comm, "write the run folder")
+    return dyn
+
+
+def _write_decks(folder: Path, settings, protocol: LoadProtocol) -> None:
     (folder / "system.lmp").write_text(decks.render_system(settings))
     deck = decks.render_deck(
         "load",
@@ -466,7 +768,6 @@ def write_run_folder(
                 f"lmp -in load.lmp -var case {case} -var strain {e:.17g} -log log.{case}{e:+.0e}.lammps"
             )
     (folder / "run_lmp.sh").write_text("\n".join(lines) + "\n")
-    return dyn
 
 
 # -- running -------------------------------------------------------------------------------------
@@ -635,27 +936,28 @@ def effective_tensor(
 
     protocol = protocol or LoadProtocol()
     comm = comm if comm is not None else mpi_comm()
-    if not len(packing.bonds):
+    packing = blocks.distribute(packing, comm)  # one mechanism: a block per rank (whole on one rank)
+    if not packing.n_bonds:
         raise InputError("packing has no bonds: bond it before loading")
     unknown = [c for c in cases if c not in CASES]
     if unknown:
         raise InputError(f"load case '{unknown[0]}' must be one of {', '.join(CASES)}")
     temporary = out is None
-    if comm.Get_rank() == 0:
-        folder = Path(tempfile.mkdtemp(prefix="rve-load-")) if temporary else Path(out)
+    folder, error = (Path(out) if out is not None else None), None
+    if temporary and comm.Get_rank() == 0:
         try:
-            dyn = write_run_folder(folder, packing, coefficients, protocol)
-            error = None
-        except Exception as exc:  # every rank must learn about it
-            dyn, error = None, exc
-    else:
-        folder, dyn, error = None, None, None
-    folder, dyn, failed = comm.bcast((str(folder) if folder else None, dyn, error is not None), root=0)
-    if failed:
-        if error is not None:
-            raise error
-        raise InputError("rank 0 failed to write the run folder")
-    folder = Path(folder)
+            folder = Path(tempfile.mkdtemp(prefix="rve-load-"))
+        except Exception as exc:  # noqa: BLE001 - every rank must hear of it
+            error = exc
+    _agree(error, comm, "create a temporary run folder")
+    if temporary:
+        folder = Path(comm.bcast(str(folder) if comm.Get_rank() == 0 else None, root=0))
+    try:
+        dyn = write_run_folder(folder, packing, coefficients, protocol, comm=comm)
+    except BaseException:
+        if temporary and comm.Get_rank() == 0:
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
     t0 = time.perf_counter()
     done = {(r.case, float(r.strain)): r for r in completed}
     runs: list[LoadRun] = []
@@ -707,7 +1009,7 @@ def effective_tensor(
         "omega_max": dyn.omega_max,
         "omega_max_bound": dyn.omega_bound,
         "n_disks": packing.n,
-        "n_bonds": int(len(packing.bonds)),
+        "n_bonds": int(packing.n_bonds),
         "ranks": comm.Get_size(),
         "seconds_setup": setup_seconds,
         "seconds_total": time.perf_counter() - t0,
@@ -732,7 +1034,7 @@ def triangular_lattice(nx: int, ny: int, spacing: float = 1e-3) -> Packing:
     Returns
     -------
     Packing
-        Untagged, 3 nx ny bonds (6 per disk); rows along x.
+        Untagged, 3 nx ny bonds (6 per disk), sorted by (i, j); rows along x.
     """
     if nx < 4 or ny < 4 or ny % 2:
         raise InputError(f"triangular_lattice: nx={nx}, ny={ny}: need nx, ny >= 4 and ny even")
@@ -751,6 +1053,7 @@ def triangular_lattice(nx: int, ny: int, spacing: float = 1e-3) -> Packing:
     ]
     bonds = np.concatenate([np.column_stack([index, nb]) for nb in nbrs])
     bonds = np.sort(bonds, axis=1)
+    bonds = bonds[np.lexsort((bonds[:, 1], bonds[:, 0]))]  # the global order of distributed packings
     return Packing(
         x=x,
         y=y,
