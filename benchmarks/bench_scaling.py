@@ -8,7 +8,8 @@ is a one-off cost reported apart and left out of the totals).
 It prints per N: seconds per stage, FIRE steps, load steps per relaxation, atom-steps per second,
 peak memory per rank; then
 
-- the exponent of the total cost in N (least-squares fit of log seconds on log N, serial runs),
+- the exponent of the total cost in N (least-squares fit of log seconds on log N, runs on
+  ``--ranks`` ranks),
 - the exponent of the load steps per relaxation in N (damped relaxation: about 1/2 expected if
   the slowest, system-size mode limited it; see the note printed with the result),
 - the parallel efficiency from 1 to 2 ranks at every N in ``--efficiency`` (goal >= 80 % at
@@ -18,7 +19,8 @@ Run::
 
     python benchmarks/bench_scaling.py                                  # 4k, 16k, 64k; 2 ranks at 64k
     python benchmarks/bench_scaling.py --sizes 4000,16000,64000,256000 --json scaling.json
-    python benchmarks/bench_scaling.py --sizes 1000000 --efficiency none   # the 1M run of the README
+    python benchmarks/bench_scaling.py --sizes 64000,256000 --ranks 2 --efficiency none  # 256k on 2 ranks
+    python benchmarks/bench_scaling.py --sizes 1000000 --ranks 2 --efficiency none
 
 The machine is shared: read the ratios (exponents, efficiency), not the absolute seconds.
 """
@@ -59,11 +61,11 @@ def child(n: int, seed: int) -> dict:
     t_pack = time.perf_counter() - t0
     t0 = time.perf_counter()
     voids = [p.name for p in case.phases if p.void]
-    tagged, _ = tag_packing(bonded, pmap, voids)
+    tagged, _ = tag_packing(bonded, pmap, voids, comm)
     t_tag = time.perf_counter() - t0
     t0 = time.perf_counter()
     # the run's own calibration (table cached after its first measurement: a one-off cost)
-    cal = calibrate_case(case, particles=min(n, 16000), r_mean=float(tagged.radius.mean()), comm=comm)
+    cal = calibrate_case(case, particles=min(n, 16000), r_mean=tagged.mean_radius, comm=comm)
     t_cal = time.perf_counter() - t0
     coefficients = cal.coefficients()
     t0 = time.perf_counter()
@@ -76,7 +78,7 @@ def child(n: int, seed: int) -> dict:
     return {
         "n_requested": n,
         "n_disks": int(tagged.n),
-        "n_bonds": int(len(tagged.bonds)),
+        "n_bonds": int(tagged.n_bonds),
         "ranks": comm.Get_size(),
         "seconds": {"packing": t_pack, "tagging": t_tag, "loading": t_load, "total": t_pack + t_tag + t_load},
         "calibration_seconds": t_cal,
@@ -120,7 +122,8 @@ def fit_exponent(n: list[float], y: list[float]) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", default="4000,16000,64000", help="particle counts (serial runs)")
+    parser.add_argument("--sizes", default="4000,16000,64000", help="particle counts")
+    parser.add_argument("--ranks", type=int, default=1, help="MPI ranks of the --sizes runs (default 1)")
     parser.add_argument("--efficiency", default="64000", help="sizes also run on 2 ranks, or 'none'")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--timeout", type=float, default=4 * 3600.0, help="per child run, s")
@@ -144,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{'load st':>8} {'Matom-st/s pack':>16} {'load':>6} {'MiB/rank':>9}"
     )
     for n in sorted(set(sizes) | set(eff_sizes)):
-        for ranks in (1, 2) if n in eff_sizes else (1,):
+        counts = sorted({1, 2} | ({args.ranks} if n in sizes else set())) if n in eff_sizes else [args.ranks]
+        for ranks in counts:
             r = run_child(n, ranks, args.seed, args.timeout)
             runs.append(r)
             s, a = r["seconds"], r["atom_steps_per_second"]
@@ -155,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
 
-    serial = [r for r in runs if r["ranks"] == 1]
+    serial = [r for r in runs if r["ranks"] == args.ranks]
     ns = [r["n_disks"] for r in serial]
     summary = {
         "exponent_total": fit_exponent(ns, [r["seconds"]["total"] for r in serial]),
@@ -174,8 +178,8 @@ def main(argv: list[str] | None = None) -> int:
         }
     print()
     print(
-        f"cost exponent (seconds ~ N^a, serial): total {summary['exponent_total']:.2f}, packing "
-        f"{summary['exponent_packing']:.2f}, loading {summary['exponent_loading']:.2f}"
+        f"cost exponent (seconds ~ N^a, {args.ranks} rank(s)): total {summary['exponent_total']:.2f}, "
+        f"packing {summary['exponent_packing']:.2f}, loading {summary['exponent_loading']:.2f}"
     )
     a = summary["exponent_load_steps"]
     print(

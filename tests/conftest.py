@@ -54,7 +54,7 @@ def cli_subprocess(tmp_path):
 
 
 def run_mpi_script(
-    text: str, folder: Path, ranks: int = 2, timeout: float = 600
+    text: str, folder: Path, ranks: int = 2, timeout: float = 600, args: tuple | list = ()
 ) -> subprocess.CompletedProcess:
     """Run the Python source ``text`` under ``mpirun -np ranks`` in ``folder``; fail with its stderr."""
     script = folder / "mpi_script.py"
@@ -64,7 +64,7 @@ def run_mpi_script(
         pytest.fail("mpirun not found: the mpich wheel should provide it beside python")
     env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
     proc = subprocess.run(
-        [mpirun, "-np", str(ranks), sys.executable, str(script)],
+        [mpirun, "-np", str(ranks), sys.executable, str(script), *map(str, args)],
         capture_output=True,
         text=True,
         timeout=timeout,

@@ -181,8 +181,15 @@ def test_interrupted_in_calibration_resumes_without_packing_again(
     def no_packing(*args, **kwargs):
         raise AssertionError("the packing must come from the checkpoint")
 
+    real_load = toolkit.packing_store.load_packing
+
+    def checkpoint_only(path, *args, **kwargs):  # the checkpoint holds the packing: not even the cache
+        if Path(path).name != "results.h5":
+            no_packing()
+        return real_load(path, *args, **kwargs)
+
     monkeypatch.setattr(toolkit.packing, "make_packing", no_packing)
-    monkeypatch.setattr(toolkit.packing_store, "load_packing", no_packing)  # not even from the cache
+    monkeypatch.setattr(toolkit.packing_store, "load_packing", checkpoint_only)
     result = run_case(case, run_dir=run_dir, resume=True)
     assert result.extra["resumed"] == ["packing"]
     assert len(counted.calls) == 6
@@ -230,8 +237,8 @@ def stall():
 
 if target == "results.h5":
     real = ckpt.write_state
-    def write_state(h5, state, *, status):
-        real(h5, state, status=status)
+    def write_state(h5, state, *, status, comm=None):
+        real(h5, state, status=status, comm=comm)
         h5.flush()
         stall()  # the temporary file holds a whole checkpoint but is not renamed yet
     ckpt.write_state = write_state

@@ -80,7 +80,7 @@ class PackResult:
         final = self.tagged if self.tagged is not None else self.bonded
         out = {
             "n_particles": final.n,
-            "n_bonds": int(len(final.bonds)),
+            "n_bonds": int(final.n_bonds),
             "solid_fraction": self.bonded.solid_fraction,
             "coordination": final.coordination,
             "rattlers": stats["rattlers"],
@@ -91,7 +91,7 @@ class PackResult:
             "seconds": self.seconds,
             "seconds_by_stage": stats["seconds"],
             "n_generated": self.bonded.n,
-            "mean_diameter": float(2 * self.bonded.radius.mean()),
+            "mean_diameter": 2 * self.bonded.mean_radius,
         }
         if self.phase_map is not None:
             out["diameter_pixels"] = out["mean_diameter"] / min(self.phase_map.pixel_size)
@@ -117,21 +117,26 @@ def pack_case(case: Case, *, particles: int | None = None, seed: int | None = No
     tagged = report = None
     if pmap is not None:
         voids = [p.name for p in case.phases if p.void]
-        tagged, report = tag_packing(bonded, pmap, voids)
+        tagged, report = tag_packing(bonded, pmap, voids, comm)
     return PackResult(bonded, tagged, report, pmap, time.perf_counter() - t0)
 
 
-def write_pack_outputs(result: PackResult, out_dir: Path) -> dict[str, Path]:
-    """packing.h5, packing.data and packing.png in ``out_dir`` (call on rank 0 only)."""
+def write_pack_outputs(result: PackResult, out_dir: Path, comm=None) -> dict[str, Path]:
+    """packing.h5, packing.data and packing.png in ``out_dir``.
+
+    Collective over ``comm`` (every rank calls it; rank 0 writes, a distributed packing streams
+    block by block); without ``comm`` the caller writes.
+    """
     from .packing_store import save_packing, write_data
+    from .parallel import root_only
     from .pictures import render_packing
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+    root_only(lambda: out_dir.mkdir(parents=True, exist_ok=True), comm)
     final = result.tagged if result.tagged is not None else result.bonded
     paths = {"h5": out_dir / "packing.h5", "data": out_dir / "packing.data", "png": out_dir / "packing.png"}
-    save_packing(paths["h5"], final)
-    write_data(paths["data"], final)
-    render_packing(final, paths["png"], phase_map=result.phase_map, bonds=final.n <= 2000)
+    save_packing(paths["h5"], final, comm)
+    write_data(paths["data"], final, comm=comm)
+    render_packing(final, paths["png"], phase_map=result.phase_map, bonds=final.n <= 2000, comm=comm)
     return paths
 
 

@@ -17,8 +17,9 @@ root attributes  ``status`` ("running" while stages remain, "complete" with the 
                  SHA-1, particles, seed, the load protocol, toolkit version, ranks; what a resume
                  must match), ``stages`` (JSON list: "packing", "calibration", "loading exx +1e-04"...),
                  ``timing`` (JSON: seconds of each completed stage)
-``checkpoint/bonded``       the bonded, untagged packing (datasets x, y, radius, phase, bonds, box as
-                 in :mod:`toolkit.packing_store`; attributes ``phase_names``, ``meta`` JSON, ``cached``)
+``checkpoint/bonded``       the bonded, untagged packing, laid out as a packing file of
+                 :mod:`toolkit.packing_store` (datasets x, y, radius, phase, bonds, box; attributes
+                 ``phase_names`` and the packing's meta), plus the attribute ``cached``
 ``checkpoint/calibration``  attribute ``json``: the :class:`~toolkit.calibration.Calibration` (its
                  table, per-phase coefficients and realized moduli), floats written exactly
 ``checkpoint/loading``      attribute ``runs``: JSON list of :meth:`toolkit.stress.LoadRun.to_dict`
@@ -36,7 +37,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -63,7 +64,7 @@ log = logging.getLogger(__name__)
 
 #: the checkpoint is the run folder's results.h5
 CHECKPOINT_FILE = "results.h5"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: the bonded packing group in the packing-file layout (streamed by blocks)
 
 
 @dataclass
@@ -277,37 +278,47 @@ def calibration_from_dict(d: dict):
 # -- files ------------------------------------------------------------------------------------------
 
 
-def write_state(h5, state: RunState, *, status: str) -> None:
-    """Write ``state`` into an open, writable h5py File: root attributes and the ``checkpoint`` group."""
-    from . import __version__
-    from .engine import _dist_version
+def write_state(h5, state: RunState, *, status: str, comm=None) -> None:
+    """Write ``state`` into an open, writable h5py File: root attributes and the ``checkpoint`` group.
 
-    h5.attrs["status"] = status
-    h5.attrs["units"] = "SI: m, Pa (2D moduli per unit thickness)"
-    h5.attrs["toolkit_version"] = __version__
-    h5.attrs["lammps_version"] = _dist_version("lammps")
-    h5.attrs["case_text"] = state.case_text
-    h5.attrs["seed"] = int(state.identity["seed"])
-    g = h5.create_group("checkpoint")
-    g.attrs["version"] = CHECKPOINT_VERSION
-    g.attrs["identity"] = json.dumps(state.identity, sort_keys=True)
-    g.attrs["stages"] = json.dumps(state.stages)
-    g.attrs["timing"] = json.dumps(state.timing)
+    ``h5`` is the file on rank 0 and ``None`` on the other ranks: a distributed bonded packing
+    (``state.bonded.part``) is streamed into it block by block, so every rank of ``comm`` calls
+    this (collective). A whole packing is written by rank 0 alone.
+    """
+    from . import __version__
+    from .blocks import raise_together
+    from .engine import _dist_version
+    from .packing_store import write_packing_group
+
+    error, b = None, None
+    if h5 is not None:
+        try:
+            h5.attrs["status"] = status
+            h5.attrs["units"] = "SI: m, Pa (2D moduli per unit thickness)"
+            h5.attrs["toolkit_version"] = __version__
+            h5.attrs["lammps_version"] = _dist_version("lammps")
+            h5.attrs["case_text"] = state.case_text
+            h5.attrs["seed"] = int(state.identity["seed"])
+            g = h5.create_group("checkpoint")
+            g.attrs["version"] = CHECKPOINT_VERSION
+            g.attrs["identity"] = json.dumps(state.identity, sort_keys=True)
+            g.attrs["stages"] = json.dumps(state.stages)
+            g.attrs["timing"] = json.dumps(state.timing)
+            if state.calibration is not None:
+                g.create_group("calibration").attrs["json"] = json.dumps(
+                    calibration_to_dict(state.calibration)
+                )
+            g.create_group("loading").attrs["runs"] = json.dumps([r.to_dict() for r in state.runs])
+            if state.bonded is not None:
+                b = g.create_group("bonded")
+                b.attrs["cached"] = bool(state.packing_cached)
+        except Exception as exc:  # noqa: BLE001 - the other ranks must hear of it
+            error = exc
+    raise_together(error, comm)
     if state.bonded is not None:
         p = state.bonded
-        b = g.create_group("bonded")
-        b.create_dataset("x", data=np.asarray(p.x, float))
-        b.create_dataset("y", data=np.asarray(p.y, float))
-        b.create_dataset("radius", data=np.asarray(p.radius, float))
-        b.create_dataset("phase", data=np.asarray(p.phase).astype(np.int32))
-        b.create_dataset("bonds", data=np.asarray(p.bonds).astype(np.int64))
-        b.create_dataset("box", data=np.asarray(p.box, float))
-        b.attrs["phase_names"] = json.dumps(list(p.phase_names))
-        b.attrs["meta"] = json.dumps(p.meta, default=_json_default)
-        b.attrs["cached"] = bool(state.packing_cached)
-    if state.calibration is not None:
-        g.create_group("calibration").attrs["json"] = json.dumps(calibration_to_dict(state.calibration))
-    g.create_group("loading").attrs["runs"] = json.dumps([r.to_dict() for r in state.runs])
+        p = replace(p, meta=json.loads(json.dumps(p.meta, default=_json_default)))
+        write_packing_group(b, p, comm)
 
 
 def _json_default(x):
@@ -318,27 +329,47 @@ def _json_default(x):
     raise TypeError(f"not JSON: {type(x).__name__}")
 
 
-def save_checkpoint(path: str | Path, state: RunState) -> None:
-    """Write the checkpoint of a run still in progress (atomically; call on one rank only)."""
-    import h5py
+def save_checkpoint(path: str | Path, state: RunState, comm=None) -> None:
+    """Write the checkpoint of a run still in progress (atomically: rank 0 writes a temporary file,
+    renamed when complete). Collective over ``comm`` (every rank calls it); without one, the caller
+    writes it."""
+    from .packing_store import root_h5
 
-    from .atomic import atomic_path
-
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
-        write_state(h5, state, status="running")
+    with root_h5(path, comm) as h5:
+        write_state(h5, state, status="running", comm=comm)
 
 
-def read_checkpoint(path: str | Path) -> RunState:
+def read_checkpoint(path: str | Path, comm=None) -> RunState:
     """Read the checkpoint in ``path`` (a run folder's results.h5).
+
+    Collective over ``comm``: rank 0 reads the small entries and shares them; the bonded packing
+    is read by every rank's own block (:func:`toolkit.packing_store.load_packing`), distributed
+    with more than one rank.
 
     Raises
     ------
     InputError
         No such file, not HDF5, no ``checkpoint`` group, or a damaged one (one line naming the file).
     """
-    import h5py
+    from .packing_store import load_packing
+    from .parallel import root_only
 
     path = Path(path)
+    state, has_bonded = root_only(lambda: _read_small(path), comm)
+    if has_bonded:
+        try:
+            bonded = load_packing(path, comm, group="checkpoint/bonded")
+        except (KeyError, ValueError, TypeError, OSError) as exc:
+            raise InputError(f"{path}: damaged checkpoint ({type(exc).__name__}: {exc}); run again") from None
+        meta = dict(bonded.meta)
+        state.packing_cached = bool(meta.pop("cached", False))
+        state.bonded = replace(bonded, meta=meta)
+    return state
+
+
+def _read_small(path: Path) -> tuple[RunState, bool]:
+    import h5py
+
     if not path.exists():
         raise InputError(f"{path}: no checkpoint (the run stopped before its first stage, or wrong folder)")
     try:
@@ -354,33 +385,19 @@ def read_checkpoint(path: str | Path) -> RunState:
                 f"{path}: checkpoint version {version}, this rve-toolkit reads {CHECKPOINT_VERSION}"
             )
         try:
-            return _read_state(h5)
+            return _read_state(h5), "bonded" in h5["checkpoint"]
         except (KeyError, ValueError, TypeError, OSError) as exc:
             raise InputError(f"{path}: damaged checkpoint ({type(exc).__name__}: {exc}); run again") from None
 
 
 def _read_state(h5) -> RunState:
-    from .packing_store import Packing
-
+    """Everything but the bonded packing's arrays."""
     g = h5["checkpoint"]
     state = RunState(
         identity=json.loads(g.attrs["identity"]),
         case_text=str(h5.attrs["case_text"]),
         timing=json.loads(g.attrs.get("timing", "{}")),
     )
-    if "bonded" in g:
-        b = g["bonded"]
-        state.bonded = Packing(
-            x=b["x"][()],
-            y=b["y"][()],
-            radius=b["radius"][()],
-            box=tuple(float(v) for v in b["box"][()]),
-            bonds=b["bonds"][()],
-            phase=b["phase"][()],
-            phase_names=tuple(json.loads(b.attrs["phase_names"])),
-            meta=json.loads(b.attrs["meta"]),
-        )
-        state.packing_cached = bool(b.attrs["cached"])
     if "calibration" in g:
         state.calibration = calibration_from_dict(json.loads(g["calibration"].attrs["json"]))
     if "loading" in g:

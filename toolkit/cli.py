@@ -107,14 +107,16 @@ def cmd_image2text(args) -> int:
 def cmd_pack(args) -> int:
     from .api import pack_case, write_pack_outputs
     from .case import load_case
+    from .engine import mpi_comm
+    from .parallel import under_mpi
 
     case = load_case(args.case)
     n = case.packing_spec(particles=args.particles, seed=args.seed).n
     say(f"packing {case.name}: {n} disks ...", file=sys.stderr)  # progress: stdout stays data
-    result = pack_case(case, particles=args.particles, seed=args.seed)
+    comm = mpi_comm() if under_mpi() else None
+    result = pack_case(case, particles=args.particles, seed=args.seed, comm=comm)
     out_dir = Path(args.out) if args.out else case.output_dir
-    if is_root():
-        paths = write_pack_outputs(result, out_dir)
+    paths = write_pack_outputs(result, out_dir, comm)  # collective: rank 0 writes
     summary = result.summary()
     if args.json:
         say(json.dumps(summary))
@@ -253,8 +255,7 @@ def cmd_run(args) -> int:
             run_dir=out_dir,
             resume=resume,
         )
-        if is_root():
-            write_outputs(result, out_dir)
+        write_outputs(result, out_dir, comm)  # collective: rank 0 writes, the packing streams by blocks
     except KeyboardInterrupt:
         report_interrupt()
         return 130

@@ -30,6 +30,7 @@ __all__ = [
     "save_packing",
     "load_packing",
     "write_packing_group",
+    "root_h5",
     "write_data",
     "bond_pair_types",
     "FORMAT_VERSION",
@@ -188,12 +189,20 @@ def save_packing(path: str | os.PathLike, packing: Packing, comm=None) -> None:
         h5.attrs["format_version"] = FORMAT_VERSION
         h5.attrs["toolkit_version"] = __version__
 
-    if packing.part is None:
-        with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
-            attrs(h5)
-            write_packing_group(h5, packing)
+    if packing.part is None:  # whole: one writer (rank 0 when every rank holds the same packing)
+        from .blocks import raise_together, size_of
+
+        error = None
+        if size_of(comm) == 1 or comm.Get_rank() == 0:
+            try:
+                with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
+                    attrs(h5)
+                    write_packing_group(h5, packing)
+            except Exception as exc:  # noqa: BLE001 - raised on every rank below
+                error = exc
+        raise_together(error, comm)
         return
-    with _root_file(path, comm) as h5:
+    with root_h5(path, comm) as h5:
         if h5 is not None:
             attrs(h5)
         write_packing_group(h5, packing, comm)
@@ -202,13 +211,15 @@ def save_packing(path: str | os.PathLike, packing: Packing, comm=None) -> None:
 def write_packing_group(group, packing: Packing, comm=None) -> None:
     """Datasets x, y, radius, phase, bonds, box and the attributes of ``packing`` into an h5py group.
 
-    Distributed packings: collective; ``group`` is the open group on rank 0 (``None`` elsewhere)
-    and the blocks arrive one at a time (rows in global order, bonds block after block). An error
-    on rank 0 is raised on every rank after the last block.
+    ``group`` is the open group on rank 0 and ``None`` on the other ranks. Distributed packings:
+    collective over ``comm``; the blocks arrive one at a time (rows in global order, bonds block
+    after block). An error on rank 0 is raised on every rank after the last block.
     """
     from . import blocks
 
-    if packing.part is None:
+    if packing.part is None:  # whole: written from rank 0's copy; the other ranks pass group None
+        if group is None:
+            return
         group.create_dataset("x", data=packing.x)
         group.create_dataset("y", data=packing.y)
         group.create_dataset("radius", data=packing.radius)
@@ -241,11 +252,7 @@ def write_packing_group(group, packing: Packing, comm=None) -> None:
                 error = exc
         row += len(x)
         bond += len(b)
-    message = comm.bcast(None if error is None else f"{type(error).__name__}: {error}", root=0)
-    if message is not None:
-        if error is not None:
-            raise error
-        raise OSError(f"writing the packing on rank 0 failed: {message}")
+    blocks.raise_together(error, comm)
 
 
 def _box_and_attrs(group, packing: Packing) -> None:
@@ -255,17 +262,21 @@ def _box_and_attrs(group, packing: Packing) -> None:
         group.attrs[key] = value if isinstance(value, (int, float, str, bool)) else json.dumps(value)
 
 
-class _root_file:
-    """Open ``path`` for writing on rank 0 under a temporary name; rename after every rank is done."""
+class root_h5:
+    """``with root_h5(path, comm) as h5``: a new HDF5 file open for writing on rank 0 (``None`` on the
+    other ranks) under a temporary name, renamed to ``path`` when the block ends without an error.
 
-    def __init__(self, path, comm):
+    Without a communicator (or with one rank) the calling process is rank 0.
+    """
+
+    def __init__(self, path, comm=None):
         self.path, self.comm = Path(path), comm
         self.ctx = self.h5 = None
 
     def __enter__(self):
         import h5py
 
-        if self.comm.Get_rank() == 0:
+        if self.comm is None or self.comm.Get_rank() == 0:
             self.ctx = atomic_path(self.path)
             tmp = self.ctx.__enter__()
             self.h5 = h5py.File(tmp, "w")
@@ -346,40 +357,131 @@ def _attr(value):
     return value
 
 
-def write_data(path: str | os.PathLike, packing: Packing, *, thickness: float | None = None) -> None:
+def write_data(
+    path: str | os.PathLike, packing: Packing, *, thickness: float | None = None, comm=None
+) -> None:
     """Write a LAMMPS data file (``atom_style bpm/sphere``, 2D) with a Bonds section.
 
     Atom type = phase index + 1 (all type 1 when untagged); bond type per phase pair
-    (:func:`bond_pair_types`). The z extent is +-thickness/2 (default: the mean diameter), which
-    only matters to LAMMPS's bookkeeping in 2D. Density is written as 1; decks set the mass with
+    (:func:`bond_pair_types`). The z extent is +-thickness/2 (default: the mean diameter, from
+    the exactly rounded mean radius, so the same bits for any number of ranks), which only
+    matters to LAMMPS's bookkeeping in 2D. Density is written as 1; decks set the mass with
     ``set ... density/disc``. ``read_data`` of this file makes its geometry the stress-free
     bond reference.
+
+    A whole packing is written by the calling process (``comm`` is not used). A distributed one
+    (``packing.part``) is streamed through rank 0 block by block (collective: every rank of
+    ``comm`` calls it): atom ID = global row + 1, bonds numbered on across the blocks. The file
+    is the same, byte for byte, as the whole packing's with its bonds in block order (sorted by
+    first disk, as packings are). Written atomically: rank 0 renames the file after the last
+    block; an error on rank 0 is raised on every rank.
     """
+    import contextlib
+    import itertools
+
+    from . import blocks
+
+    comm = comm if packing.part is not None else None
+    rank = 0 if comm is None else comm.Get_rank()
+    offset = packing.part.offset if packing.part is not None else 0
     n_phases = max(len(packing.phase_names), 1)
-    tagged = packing.phase.min(initial=0) >= 0 and len(packing.phase_names) > 0
-    types = packing.phase + 1 if tagged else np.ones(packing.n, np.int64)
+    low = int(packing.phase.min(initial=0))
+    tagged = len(packing.phase_names) > 0 and (low if comm is None else min(comm.allgather(low))) >= 0
+    types = packing.phase + 1 if tagged else np.ones(packing.rows, np.int64)
+    b = packing.bonds
     if tagged:
-        btypes = bond_pair_types(packing.phase, packing.bonds, n_phases)
+        pj = blocks.fetch(comm, packing, packing.phase, b[:, 1])
+        m = len(b)
+        both = np.column_stack([np.arange(m), m + np.arange(m)])
+        btypes = bond_pair_types(np.concatenate([packing.phase[b[:, 0] - offset], pj]), both, n_phases)
     else:
-        btypes = np.ones(len(packing.bonds), np.int64)
+        btypes = np.ones(len(b), np.int64)
     n_btypes = n_phases * (n_phases + 1) // 2 if tagged else 1
-    half = 0.5 * (thickness if thickness else 2.0 * float(np.mean(packing.radius)))
-    max_bonds = int(packing.bonds_per_disk().max(initial=0))
+    half = 0.5 * (thickness if thickness else 2.0 * _exact_mean(packing.radius, packing.n, comm))
+    max_bonds = int(blocks.allreduce_max(int(blocks.degrees(packing, comm).max(initial=0)), comm))
+    first_bond = 0 if comm is None else (comm.exscan(len(b)) or 0)
     xlo, xhi, ylo, yhi = packing.box
-    with atomic_open(path, "w") as fh:
-        fh.write(f"rve-toolkit packing: {packing.n} disks, {len(packing.bonds)} bonds (SI units, 2D)\n\n")
-        fh.write(f"{packing.n} atoms\n{int(types.max(initial=1)) if not tagged else n_phases} atom types\n")
-        fh.write(f"{len(packing.bonds)} bonds\n{n_btypes} bond types\n")
-        fh.write(f"# max bonds per atom: {max_bonds}\n\n")
-        fh.write(f"{xlo:.17g} {xhi:.17g} xlo xhi\n{ylo:.17g} {yhi:.17g} ylo yhi\n")
-        fh.write(f"{-half:.17g} {half:.17g} zlo zhi\n\n")
-        fh.write("Atoms # bpm/sphere\n\n")
+    header = (
+        f"rve-toolkit packing: {packing.n} disks, {packing.n_bonds} bonds (SI units, 2D)\n\n"
+        f"{packing.n} atoms\n{n_phases if tagged else 1} atom types\n"
+        f"{packing.n_bonds} bonds\n{n_btypes} bond types\n"
+        f"# max bonds per atom: {max_bonds}\n\n"
+        f"{xlo:.17g} {xhi:.17g} xlo xhi\n{ylo:.17g} {yhi:.17g} ylo yhi\n"
+        f"{-half:.17g} {half:.17g} zlo zhi\n\n"
+        "Atoms # bpm/sphere\n\n"
+    )
+    chunk = 1 << 16
+
+    def chunks(count: int):
+        """(start, slice) of this rank's rows in chunks; the same number on every rank (some empty)."""
+        local = -(-count // chunk)
+        total = local if comm is None else max(comm.allgather(local))
+        return [(c * chunk, slice(c * chunk, (c + 1) * chunk)) for c in range(total)]
+
+    def text(line: str, first: int, columns) -> str:
+        count = len(columns[0])
+        numbers = np.arange(first, first + count)
+        return "".join(map(line.__mod__, zip(numbers.tolist(), *(c.tolist() for c in columns), strict=True)))
+
+    def atoms():
         # bpm/sphere columns: atom-ID molecule-ID atom-type diameter density x y z
-        ids = np.arange(1, packing.n + 1)
-        rows = np.column_stack([ids, types, 2.0 * packing.radius, packing.x, packing.y])
-        for i, t, d, x, y in rows:
-            fh.write(f"{int(i)} 0 {int(t)} {d:.17g} 1.0 {x:.17g} {y:.17g} 0.0\n")
-        if len(packing.bonds):
-            fh.write("\nBonds\n\n")
-            for k, ((i, j), t) in enumerate(zip(packing.bonds, btypes, strict=True), start=1):
-                fh.write(f"{k} {int(t)} {int(i) + 1} {int(j) + 1}\n")
+        for start, s in chunks(packing.rows):
+            columns = (types[s], 2.0 * packing.radius[s], packing.x[s], packing.y[s])
+            yield text("%d 0 %d %.17g 1.0 %.17g %.17g 0.0\n", offset + start + 1, columns)
+
+    def bonds():
+        if not packing.n_bonds:
+            return
+        yield "\nBonds\n\n" if rank == 0 else ""
+        for start, s in chunks(len(b)):
+            yield text("%d %d %d %d\n", first_bond + start + 1, (btypes[s], b[s, 0] + 1, b[s, 1] + 1))
+
+    error = fh = None
+    stack = contextlib.ExitStack()
+    if rank == 0:
+        try:
+            fh = stack.enter_context(atomic_open(path, "w"))
+            fh.write(header)
+        except Exception as exc:  # noqa: BLE001 - the other ranks still stream their blocks
+            error = exc
+    for block in itertools.chain(atoms(), bonds()):
+        for piece in blocks.stream_to_root(comm, block):
+            if error is None and fh is not None:
+                try:
+                    fh.write(piece)
+                except Exception as exc:  # noqa: BLE001
+                    error = exc
+    if rank == 0:
+        if error is None:
+            try:
+                stack.close()  # renames the finished file
+            except Exception as exc:  # noqa: BLE001
+                error = exc
+        else:
+            stack.__exit__(type(error), error, error.__traceback__)  # removes the temporary file
+    blocks.raise_together(error, comm)
+
+
+def _exact_mean(values: np.ndarray, n: int, comm=None) -> float:
+    """The correctly rounded mean of ``values`` over all ranks (``n`` values in all).
+
+    An exact integer sum of the float mantissas: the same bits for any split over ranks and any
+    order, unlike a floating-point reduction. Collective with ``comm``.
+    """
+    import math
+
+    values = np.asarray(values, float)
+    values = values[values != 0]
+    mantissa, exponent = np.frexp(values)
+    ints = (mantissa * 2.0**53).astype(np.int64)  # exact: |mantissa| < 1
+    low = int(exponent.min()) if len(values) else 1 << 30
+    low = low if comm is None else min(comm.allgather(low))
+    if low == 1 << 30 or not n:
+        return 0.0
+    total = 0
+    for e in np.unique(exponent):
+        part = ints[exponent == e]
+        # split in 26-bit halves so that the int64 sums cannot overflow
+        total += ((int(np.sum(part >> 26)) << 26) + int(np.sum(part & ((1 << 26) - 1)))) << int(e - low)
+    total = total if comm is None else sum(comm.allgather(total))
+    return math.ldexp(total / n, low - 53)

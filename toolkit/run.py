@@ -21,7 +21,7 @@ import json
 import logging
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -111,7 +111,7 @@ class RunResult:
             "case": self.case.name,
             "plane": self.case.plane,
             "n_particles": int(self.packing.n),
-            "n_bonds": int(len(self.packing.bonds)),
+            "n_bonds": int(self.packing.n_bonds),
             "coordination": float(self.packing.coordination),
             "fractions": {
                 "image": dict(self.tag_report.image_fractions),
@@ -275,7 +275,7 @@ def run_case(
 
     # -- the checkpoint: read (resume) or start; rank 0 reads and writes, every rank gets the state
     ckpt_path = run_dir / ckpt.CHECKPOINT_FILE if run_dir is not None else None
-    previous = root_only(lambda: ckpt.read_checkpoint(ckpt_path), comm) if resume else None
+    previous = ckpt.read_checkpoint(ckpt_path, comm) if resume else None
     if previous is not None:
         particles = previous.identity["particles"] if particles is None else particles
         seed = previous.identity["seed"] if seed is None else seed
@@ -295,7 +295,7 @@ def run_case(
 
     def save() -> None:
         if ckpt_path is not None:
-            root_only(lambda: _save_checkpoint(ckpt_path, state, ckpt), comm)
+            _save_checkpoint(ckpt_path, state, ckpt, comm)  # collective: the packing streams by blocks
 
     if run_dir is not None:
 
@@ -316,16 +316,14 @@ def run_case(
     else:
         cached = path.exists()
         if cached:
-            bonded = load_packing(path)
+            bonded = load_packing(path, comm)
             _progress(f"[packing]     {spec.n} disks from cache {path.name}  {_elapsed(t_all)}")
         else:
             _progress(f"[packing]     generating {spec.n} disks (LAMMPS, {comm.Get_size()} rank(s)) ...")
             with _stage("packing"):
                 bonded = make_packing(spec, comm=comm, progress=_packing_progress(t_all))
-            if comm.Get_rank() == 0:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                save_packing(path, bonded)
-            comm.Barrier()
+            root_only(lambda: path.parent.mkdir(parents=True, exist_ok=True), comm)
+            save_packing(path, bonded, comm)
             st = bonded.meta["stats"]
             _progress(
                 f"[packing]     done: fraction {bonded.solid_fraction:.4f}, {st['steps']} FIRE steps  "
@@ -335,7 +333,7 @@ def run_case(
         state.timing["packing"] = time.perf_counter() - t0
         save()
     voids = [p.name for p in case.phases if p.void]
-    tagged, report = tag_packing(bonded, pmap, voids)
+    tagged, report = tag_packing(bonded, pmap, voids, comm)
     timing["packing"] = state.timing.get("packing", time.perf_counter() - t0)
     _progress(
         f"[tagging]     {tagged.n} disks kept ({report.removed_void} void, {report.removed_disconnected} "
@@ -350,7 +348,7 @@ def run_case(
         # calibration packing of the same size as this one (the response per Kr has a size effect)
         with _stage("calibration"):
             cal = calibrate_case(
-                case, particles=min(spec.n, 16000), r_mean=float(tagged.radius.mean()), cache=cache, comm=comm
+                case, particles=min(spec.n, 16000), r_mean=tagged.mean_radius, cache=cache, comm=comm
             )
         origin = "from cache" if cal.cached else "measured"
         state.calibration = cal
@@ -458,9 +456,9 @@ def _stage(name):
         raise type(exc)(f"{label}: {exc}") from exc
 
 
-def _save_checkpoint(path: Path, state, ckpt) -> None:
+def _save_checkpoint(path: Path, state, ckpt, comm=None) -> None:
     try:
-        ckpt.save_checkpoint(path, state)
+        ckpt.save_checkpoint(path, state, comm)
     except OSError as exc:
         raise ToolkitError(f"{path}: cannot write the checkpoint: {exc}") from exc
 
@@ -468,23 +466,40 @@ def _save_checkpoint(path: Path, state, ckpt) -> None:
 # -- outputs --------------------------------------------------------------------------------------
 
 
-def write_outputs(result: RunResult, out_dir: Path) -> dict[str, Path]:
-    """results.json, results.h5, report.md, packing.png in ``out_dir`` (rank 0 only). Atomic writes."""
-    from .atomic import atomic_open, atomic_path
+def write_outputs(result: RunResult, out_dir: Path, comm=None) -> dict[str, Path]:
+    """results.json, results.h5, report.md, packing.png in ``out_dir``. Atomic writes.
+
+    Collective over ``comm`` (every rank calls it, rank 0 writes): a distributed packing streams
+    into results.h5 and packing.png block by block. Without ``comm`` the caller writes everything.
+    """
+    from .atomic import atomic_open
+    from .blocks import raise_together, size_of
     from .pictures import render_packing
     from .report import render_report
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    d = result.to_dict()
+    root = size_of(comm) == 1 or comm.Get_rank() == 0
     paths = {name: out_dir / name for name in ("results.json", "results.h5", "report.md", "packing.png")}
+    error = None
+    if root:
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            error = exc
+    raise_together(error, comm)
+    d = result.to_dict()
     # results.h5 first: a results.json on disk means the checkpoint is complete too
-    _write_h5(paths["results.h5"], result, d, atomic_path)
-    with atomic_open(paths["results.json"]) as fh:
-        json.dump(d, fh, indent=2, allow_nan=False, default=_json_default)
-        fh.write("\n")
-    with atomic_open(paths["report.md"]) as fh:
-        fh.write(render_report(d))
-    render_packing(result.packing, paths["packing.png"], phase_map=result.phase_map)
+    _write_h5(paths["results.h5"], result, d, comm)
+    if root:
+        try:
+            with atomic_open(paths["results.json"]) as fh:
+                json.dump(d, fh, indent=2, allow_nan=False, default=_json_default)
+                fh.write("\n")
+            with atomic_open(paths["report.md"]) as fh:
+                fh.write(render_report(d))
+        except Exception as exc:  # noqa: BLE001 - raised on every rank below
+            error = exc
+    raise_together(error, comm)
+    render_packing(result.packing, paths["packing.png"], phase_map=result.phase_map, comm=comm)
     return paths
 
 
@@ -496,41 +511,49 @@ def _json_default(x):
     raise TypeError(f"not JSON: {type(x).__name__}")
 
 
-def _write_h5(path: Path, result: RunResult, d: dict, atomic_path) -> None:
-    import h5py
-
+def _write_h5(path: Path, result: RunResult, d: dict, comm=None) -> None:
     from . import __version__
+    from .blocks import raise_together
     from .checkpoint import write_state
     from .engine import _dist_version
+    from .packing_store import root_h5, write_packing_group
 
     p = result.packing
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
+    with root_h5(path, comm) as h5:
         if result.checkpoint is not None:  # the completed run stays a valid checkpoint (--resume)
-            write_state(h5, result.checkpoint, status="complete")
-        else:
+            write_state(h5, result.checkpoint, status="complete", comm=comm)
+        elif h5 is not None:
             h5.attrs["status"] = "complete"
             h5.attrs["units"] = "SI: m, Pa (2D moduli per unit thickness)"
             h5.attrs["toolkit_version"] = __version__
             h5.attrs["lammps_version"] = _dist_version("lammps")
             h5.attrs["case_text"] = result.case.text
             h5.attrs["seed"] = int(p.meta.get("seed", -1))
-        h5.attrs["results_json"] = json.dumps(d, default=_json_default)
-        g = h5.create_group("packing")
-        for name in ("x", "y", "radius", "phase", "bonds"):
-            g.create_dataset(name, data=getattr(p, name))
-        g.create_dataset("box", data=np.asarray(p.box))
-        g.attrs["phase_names"] = json.dumps(list(p.phase_names))
-        g = h5.create_group("image")
-        g.create_dataset("labels", data=np.asarray(result.phase_map.labels), compression="gzip")
-        g.attrs["size"] = list(result.phase_map.size)
-        g = h5.create_group("dem")
-        g.create_dataset("C", data=result.dem.C_sym)
-        g.create_dataset("C_raw", data=result.dem.C)
-        g = h5.create_group("pscm")
-        g.create_dataset("C_target", data=result.pscm_target.C)
-        g.create_dataset("C_realized", data=result.pscm_realized.C)
-        g = h5.create_group("calibration")
-        for name in ("ks", "k_over_kr", "mu_over_kr", "anisotropy"):
-            g.create_dataset(name, data=getattr(result.calibration.table, name))
-        if result.fullfield is not None:
-            h5.create_group("fullfield").create_dataset("C", data=np.asarray(d["fullfield"]["C"]))
+        error = None
+        if h5 is not None:
+            try:
+                _write_results(h5, result, d)
+            except Exception as exc:  # noqa: BLE001 - raised on every rank below
+                error = exc
+        raise_together(error, comm)
+        group = h5.create_group("packing") if h5 is not None else None
+        write_packing_group(group, replace(p, meta={}), comm)
+
+
+def _write_results(h5, result: RunResult, d: dict) -> None:
+    """The small result groups of results.h5 (rank 0)."""
+    h5.attrs["results_json"] = json.dumps(d, default=_json_default)
+    g = h5.create_group("image")
+    g.create_dataset("labels", data=np.asarray(result.phase_map.labels), compression="gzip")
+    g.attrs["size"] = list(result.phase_map.size)
+    g = h5.create_group("dem")
+    g.create_dataset("C", data=result.dem.C_sym)
+    g.create_dataset("C_raw", data=result.dem.C)
+    g = h5.create_group("pscm")
+    g.create_dataset("C_target", data=result.pscm_target.C)
+    g.create_dataset("C_realized", data=result.pscm_realized.C)
+    g = h5.create_group("calibration")
+    for name in ("ks", "k_over_kr", "mu_over_kr", "anisotropy"):
+        g.create_dataset(name, data=getattr(result.calibration.table, name))
+    if result.fullfield is not None:
+        h5.create_group("fullfield").create_dataset("C", data=np.asarray(d["fullfield"]["C"]))
