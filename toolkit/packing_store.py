@@ -276,16 +276,33 @@ class root_h5:
     def __enter__(self):
         import h5py
 
+        from .blocks import raise_together
+
+        error = None
         if self.comm is None or self.comm.Get_rank() == 0:
-            self.ctx = atomic_path(self.path)
-            tmp = self.ctx.__enter__()
-            self.h5 = h5py.File(tmp, "w")
+            try:
+                self.ctx = atomic_path(self.path)
+                tmp = self.ctx.__enter__()
+                self.h5 = h5py.File(tmp, "w")
+            except Exception as exc:  # noqa: BLE001 - raised on every rank below
+                error = exc
+        raise_together(error, self.comm)
         return self.h5
 
     def __exit__(self, *exc):
+        from .blocks import raise_together
+
+        error = None
         if self.h5 is not None:
-            self.h5.close()
-            self.ctx.__exit__(*exc)  # renames on success, removes the temporary on an error
+            try:
+                self.h5.close()
+                self.ctx.__exit__(*exc)  # renames on success, removes the temporary on an error
+            except Exception as err:  # noqa: BLE001
+                error = err
+        if exc[0] is None:  # every rank got here normally: none returns before the file exists
+            raise_together(error, self.comm)
+        elif error is not None:
+            raise error
         return False
 
 
