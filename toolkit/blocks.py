@@ -39,6 +39,7 @@ __all__ = [
     "degrees",
     "stream_to_root",
     "raise_together",
+    "require_comm",
     "size_of",
 ]
 
@@ -323,6 +324,16 @@ def stream_to_root(comm, block):
         elif rank == 0:
             yield comm.recv(source=k, tag=7301)
         comm.Barrier()
+
+
+def require_comm(packing, comm, where: str) -> None:
+    """Raise ValueError when ``packing`` is one rank's block and ``comm`` is not its communicator."""
+    part = getattr(packing, "part", None)
+    if part is not None and size_of(comm) != part.ranks:
+        raise ValueError(
+            f"{where}: the packing is one block of {part.ranks} ranks; pass their communicator (comm=) "
+            f"and call it on every rank"
+        )
 
 
 def raise_together(error: BaseException | None, comm, root: int = 0) -> None:

@@ -217,6 +217,7 @@ def write_packing_group(group, packing: Packing, comm=None) -> None:
     """
     from . import blocks
 
+    blocks.require_comm(packing, comm, "write_packing_group")
     if packing.part is None:  # whole: written from rank 0's copy; the other ranks pass group None
         if group is None:
             return
@@ -398,6 +399,7 @@ def write_data(
 
     from . import blocks
 
+    blocks.require_comm(packing, comm, "write_data")
     comm = comm if packing.part is not None else None
     rank = 0 if comm is None else comm.Get_rank()
     offset = packing.part.offset if packing.part is not None else 0

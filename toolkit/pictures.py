@@ -25,8 +25,9 @@ def render_packing(
     distributed packing (``packing.part``) is drawn by rank 0 block after block as the blocks
     arrive (collective over ``comm``; one block in memory at a time); a whole one by the caller.
     """
-    from .blocks import fetch, raise_together, size_of, stream_to_root
+    from .blocks import fetch, raise_together, require_comm, size_of, stream_to_root
 
+    require_comm(packing, comm, "render_packing")
     lx, ly = packing.lengths
     height = max(1, round(width * ly / lx))
     scale = width / lx

@@ -470,13 +470,18 @@ def write_outputs(result: RunResult, out_dir: Path, comm=None) -> dict[str, Path
     """results.json, results.h5, report.md, packing.png in ``out_dir``. Atomic writes.
 
     Collective over ``comm`` (every rank calls it, rank 0 writes): a distributed packing streams
-    into results.h5 and packing.png block by block. Without ``comm`` the caller writes everything.
+    into results.h5 and packing.png block by block. ``comm`` defaults to MPI's world for the result
+    of a run on several ranks (as :func:`run_case`'s); a one-rank result is written by the caller.
     """
     from .atomic import atomic_open
     from .blocks import raise_together, size_of
     from .pictures import render_packing
     from .report import render_report
 
+    if comm is None and result.packing.part is not None:  # a distributed run: its world, as run_case's
+        from .engine import mpi_comm
+
+        comm = mpi_comm()
     root = size_of(comm) == 1 or comm.Get_rank() == 0
     paths = {name: out_dir / name for name in ("results.json", "results.h5", "report.md", "packing.png")}
     error = None
