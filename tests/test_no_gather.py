@@ -8,7 +8,8 @@ writers' streams to rank 0 (send/recv, one block at a time) may carry them.
 
 Tolerances: the packing is generated once (2 ranks) and cached, so the 1- and 3-rank runs load the
 same packing; their C differ only by where each relaxation stopped (stress error < the protocol's
-tol, 1e-3 by default, on each of +e and -e), so 2 x tol relative bounds the difference. The stored
+tol, 3e-4 by default, relative to the stress), so two runs differ by at most 2 x tol = 6e-4
+relative to the largest entry. The stored
 tagged packing is the same global order on any rank count: equal bit for bit.
 """
 
@@ -165,7 +166,7 @@ def test_same_tensor_and_stored_packing_on_any_rank_count(runs):
     c1 = np.asarray(runs[1]["C"])
     scale = np.abs(c1).max()
     for ranks in (2, 3):
-        assert np.abs(np.asarray(runs[ranks]["C"]) - c1).max() / scale < 2e-3, ranks
+        assert np.abs(np.asarray(runs[ranks]["C"]) - c1).max() / scale < 6e-4, ranks
         assert runs[ranks]["n"] == runs[1]["n"] and runs[ranks]["n_bonds"] == runs[1]["n_bonds"]
         with h5py.File(runs[1]["dir"] / "results.h5") as a, h5py.File(runs[ranks]["dir"] / "results.h5") as b:
             for name in ("x", "y", "radius", "phase", "bonds"):

@@ -245,7 +245,12 @@ def load_packing_tensor(packing, coefficients, *, out=None, protocol=None, plane
     from .loading import effective_tensor
     from .packing_store import Packing, load_packing
 
-    packing = packing if isinstance(packing, Packing) else load_packing(packing)
+    if not isinstance(packing, Packing):  # each rank reads only its own block under MPI
+        from .engine import mpi_comm
+        from .parallel import under_mpi
+
+        comm = comm if comm is not None else (mpi_comm() if under_mpi() else None)
+        packing = load_packing(packing, comm)
     if not isinstance(coefficients, Coefficients):
         coefficients = load_coefficients(coefficients)
     return effective_tensor(packing, coefficients, protocol=protocol, out=out, comm=comm, plane=plane)

@@ -1,0 +1,169 @@
+"""The distributed pipeline at 10^6 disks: memory per rank and cost per step, with a step budget.
+
+A whole 1M-disk run does not fit a 2-core machine's day (``bench_scaling.py``'s exponents put its
+relaxations at ~9 h on 2 ranks), so this benchmark runs every stage of a run at that size except
+the long tail of the relaxations, and reports what it measured:
+
+1. a bonded periodic triangular lattice of N disks built block by block (each rank makes only
+   its own rows and the bonds of its rows: no rank holds the whole packing);
+2. tagging with the oil-shale image (20 mm, laminated, with pores), distributed;
+3. the run folder (data file streamed through rank 0, dynamics planned from per-rank sums and the
+   distributed Lanczos estimate of the highest frequency), LAMMPS setup (read_data), and one
+   relaxation of the first load case cut off after ``--steps`` steps;
+4. seconds of each stage, atom-steps per second of the relaxation, peak memory per rank.
+
+Run::
+
+    mpirun -np 2 python benchmarks/bench_million.py                 # 1000 x 1000 lattice
+    mpirun -np 2 python benchmarks/bench_million.py --nx 500 --ny 500
+
+A lattice has 6 bonds per disk against ~4.15 in the toolkit's random packings: its step cost is
+an upper bound for a packing of the same N. The relaxation is cut, not converged: the point is
+the cost per step and the memory; the number of steps a converged run needs is
+``bench_scaling.py``'s (~N^0.56 per relaxation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+CASE = REPO / "examples" / "oil_shale" / "case.toml"
+
+
+def lattice_block(nx: int, ny: int, spacing: float, comm):
+    """This rank's rows of ``toolkit.loading.triangular_lattice(nx, ny, spacing)`` (same order, bonds)."""
+    from toolkit import blocks
+
+    rank, size = comm.Get_rank(), comm.Get_size()
+    rows = blocks.block_offsets(ny, size)
+    j0, j1 = rows[rank], rows[rank + 1]
+    row = spacing * np.sqrt(3.0) / 2.0
+    i, j = np.meshgrid(np.arange(nx), np.arange(j0, j1), indexing="xy")
+    x = ((i + 0.5 * (j % 2)) * spacing + 0.25 * spacing).ravel()
+    y = (j * row + 0.5 * row).ravel()
+    index = (j * nx + i).ravel()
+    ii, jj = i.ravel(), j.ravel()
+    up_left = ii + (jj % 2) - 1
+    nbrs = [
+        (jj * nx + (ii + 1) % nx),
+        (((jj + 1) % ny) * nx + up_left % nx),
+        (((jj + 1) % ny) * nx + (up_left + 1) % nx),
+    ]
+    bonds = np.sort(np.concatenate([np.column_stack([index, nb]) for nb in nbrs]), axis=1)
+    offsets = tuple(nx * r for r in rows)
+    (bonds,) = blocks.route(comm, blocks.owner_of(bonds[:, 0], offsets), bonds)  # to the first disk's rank
+    return blocks.make_part(
+        comm,
+        x,
+        y,
+        np.full(x.size, spacing / 2.0),
+        bonds,
+        (0.0, nx * spacing, 0.0, ny * row),
+        meta={"kind": "triangular lattice", "spacing": spacing},
+    )
+
+
+def peak_mib(comm) -> float:
+    from mpi4py import MPI
+
+    return comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, op=MPI.MAX)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--nx", type=int, default=1000)
+    parser.add_argument("--ny", type=int, default=1000, help="even")
+    parser.add_argument("--steps", type=int, default=2000, help="relaxation steps to time")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args(argv)
+
+    from toolkit.api import calibrate_case, case_phase_map
+    from toolkit.case import load_case
+    from toolkit.engine import Engine, mpi_comm
+    from toolkit.errors import ConvergenceError
+    from toolkit.loading import LoadProtocol, relax_case, setup_engine, write_run_folder
+    from toolkit.packing import tag_packing
+    from toolkit.parallel import say
+
+    comm = mpi_comm()
+    case = load_case(CASE)
+    pmap = case_phase_map(case)
+    seconds: dict[str, float] = {}
+    memory: dict[str, float] = {"start": peak_mib(comm)}
+
+    t0 = time.perf_counter()
+    size = case.packing_spec().size
+    spacing = size[0] / args.nx
+    lattice = lattice_block(args.nx, args.ny, spacing, comm)
+    # the lattice cell onto the sample: stretch y (the image only needs the cell to match)
+    scale_y = size[1] / lattice.lengths[1]
+    lattice = replace(lattice, y=lattice.y * scale_y, box=(0.0, size[0], 0.0, size[1]))
+    seconds["lattice"] = time.perf_counter() - t0
+    memory["lattice"] = peak_mib(comm)
+
+    t0 = time.perf_counter()
+    voids = [p.name for p in case.phases if p.void]
+    tagged, report = tag_packing(lattice, pmap, voids, comm)
+    seconds["tagging"] = time.perf_counter() - t0
+    memory["tagging"] = peak_mib(comm)
+
+    t0 = time.perf_counter()
+    cal = calibrate_case(case, particles=16000, r_mean=tagged.mean_radius, comm=comm)
+    seconds["calibration (cached table)"] = time.perf_counter() - t0
+
+    protocol = replace(LoadProtocol(), max_steps=args.steps)
+    folder = Path(tempfile.mkdtemp(prefix="rve-million-")) if comm.Get_rank() == 0 else None
+    folder = Path(comm.bcast(str(folder) if folder else None, root=0))
+    t0 = time.perf_counter()
+    dyn = write_run_folder(folder, tagged, cal.coefficients(), protocol, comm=comm)
+    seconds["run folder (plan + data file)"] = time.perf_counter() - t0
+    memory["run folder"] = peak_mib(comm)
+
+    with Engine(comm=comm) as engine:
+        seconds["LAMMPS setup (read_data, reference)"] = setup_engine(engine, folder)
+        memory["setup"] = peak_mib(comm)
+        t0 = time.perf_counter()
+        step0 = int(engine.lmp.extract_global("ntimestep"))
+        try:
+            relax_case(engine, folder, "exx", protocol.strain, protocol)
+            cut = False
+        except ConvergenceError:
+            cut = True
+        steps = int(engine.lmp.extract_global("ntimestep")) - step0
+        seconds["relaxation (cut)"] = time.perf_counter() - t0
+    memory["relaxation"] = peak_mib(comm)
+    rate = tagged.n * steps / seconds["relaxation (cut)"]
+    out = {
+        "n_disks": tagged.n,
+        "n_bonds": tagged.n_bonds,
+        "ranks": comm.Get_size(),
+        "removed": {"void": report.removed_void, "disconnected": report.removed_disconnected},
+        "seconds": seconds,
+        "relaxation_steps": steps,
+        "relaxation_cut": cut,
+        "atom_steps_per_second": rate,
+        "timestep": dyn.timestep,
+        "peak_memory_mib_per_rank": memory,
+    }
+    say(json.dumps(out, indent=2))
+    if args.json and comm.Get_rank() == 0:
+        args.json.write_text(json.dumps(out, indent=2))
+    if comm.Get_rank() == 0:
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
