@@ -42,7 +42,7 @@ REPO = Path(__file__).resolve().parents[1]
 CASE = REPO / "examples" / "oil_shale" / "case.toml"
 
 
-def child(n: int, seed: int) -> dict:
+def child(n: int, seed: int, cases: tuple[str, ...] = ("exx", "eyy", "gxy")) -> dict:
     """One run of the stages at N disks on every rank of COMM_WORLD; rank 0 returns the figures."""
     import resource
 
@@ -69,7 +69,7 @@ def child(n: int, seed: int) -> dict:
     t_cal = time.perf_counter() - t0
     coefficients = cal.coefficients()
     t0 = time.perf_counter()
-    dem = effective_tensor(tagged, coefficients, comm=comm, plane=case.plane)
+    dem = effective_tensor(tagged, coefficients, comm=comm, plane=case.plane, cases=cases)
     t_load = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # MiB (Linux: kB)
     peak_max = comm.allreduce(peak, op=_mpi_max())
@@ -101,8 +101,8 @@ def _mpi_max():
     return MPI.MAX
 
 
-def run_child(n: int, ranks: int, seed: int, timeout: float) -> dict:
-    cmd = [sys.executable, __file__, "--child", str(n), "--seed", str(seed)]
+def run_child(n: int, ranks: int, seed: int, timeout: float, cases: str = "exx,eyy,gxy") -> dict:
+    cmd = [sys.executable, __file__, "--child", str(n), "--seed", str(seed), "--cases", cases]
     if ranks > 1:
         mpirun = Path(sys.executable).parent / "mpirun"
         cmd = [str(mpirun) if mpirun.exists() else "mpirun", "-np", str(ranks), *cmd]
@@ -128,11 +128,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--timeout", type=float, default=4 * 3600.0, help="per child run, s")
     parser.add_argument("--json", type=Path, help="write every figure to this file")
+    parser.add_argument(
+        "--cases",
+        default="exx,eyy,gxy",
+        help="load cases to run (each at +e and -e); fewer cases time a large N in less time, and "
+        "its loading seconds then cover those cases only",
+    )
     parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
     if args.child:
-        result = child(args.child, args.seed)
+        result = child(args.child, args.seed, tuple(args.cases.split(",")))
         from toolkit.parallel import is_root
 
         if is_root():
@@ -149,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     for n in sorted(set(sizes) | set(eff_sizes)):
         counts = sorted({1, 2} | ({args.ranks} if n in sizes else set())) if n in eff_sizes else [args.ranks]
         for ranks in counts:
-            r = run_child(n, ranks, args.seed, args.timeout)
+            r = run_child(n, ranks, args.seed, args.timeout, args.cases)
             runs.append(r)
             s, a = r["seconds"], r["atom_steps_per_second"]
             print(
@@ -158,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{a['packing'] / 1e6:16.2f} {a['loading'] / 1e6:6.2f} {r['peak_memory_mib_per_rank']:9.0f}",
                 flush=True,
             )
+            print(f"{'':>8} load steps per relaxation ({args.cases}, +e -e): {r['load_steps']}", flush=True)
 
     serial = [r for r in runs if r["ranks"] == args.ranks]
     ns = [r["n_disks"] for r in serial]
