@@ -51,6 +51,7 @@ def child(n: int, seed: int, cases: tuple[str, ...] = ("exx", "eyy", "gxy")) -> 
     from toolkit.engine import mpi_comm
     from toolkit.loading import effective_tensor
     from toolkit.packing import make_packing, tag_packing
+    from toolkit.parallel import say
 
     comm = mpi_comm()
     case = load_case(CASE)
@@ -59,6 +60,7 @@ def child(n: int, seed: int, cases: tuple[str, ...] = ("exx", "eyy", "gxy")) -> 
     t0 = time.perf_counter()
     bonded = make_packing(spec, comm=comm)
     t_pack = time.perf_counter() - t0
+    say(f"  N={n}: packing {t_pack:.1f} s, {bonded.n} disks", file=sys.stderr)  # partial figures
     t0 = time.perf_counter()
     voids = [p.name for p in case.phases if p.void]
     tagged, _ = tag_packing(bonded, pmap, voids, comm)
@@ -71,6 +73,7 @@ def child(n: int, seed: int, cases: tuple[str, ...] = ("exx", "eyy", "gxy")) -> 
     t0 = time.perf_counter()
     dem = effective_tensor(tagged, coefficients, comm=comm, plane=case.plane, cases=cases)
     t_load = time.perf_counter() - t0
+    say(f"  N={n}: loading {t_load:.1f} s, steps {[r.steps for r in dem.runs]}", file=sys.stderr)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # MiB (Linux: kB)
     peak_max = comm.allreduce(peak, op=_mpi_max())
     load_steps = [r.steps for r in dem.runs]
