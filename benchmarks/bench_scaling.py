@@ -110,9 +110,10 @@ def run_child(n: int, ranks: int, seed: int, timeout: float, cases: str = "exx,e
         mpirun = Path(sys.executable).parent / "mpirun"
         cmd = [str(mpirun) if mpirun.exists() else "mpirun", "-np", str(ranks), *cmd]
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    # the child's stderr goes straight to ours: its stage lines appear as they happen
+    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, timeout=timeout, env=env)
     if proc.returncode != 0:
-        raise SystemExit(f"N={n} on {ranks} rank(s) failed:\n{proc.stderr[-3000:]}")
+        raise SystemExit(f"N={n} on {ranks} rank(s) failed (exit {proc.returncode}; its messages above)")
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
