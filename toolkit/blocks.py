@@ -133,29 +133,18 @@ def make_part(comm, x, y, radius, bonds, box, *, phase=None, phase_names=(), met
     bonds = np.asarray(bonds, np.int64).reshape(-1, 2)
     if size_of(comm) > 1 and len(bonds):  # canonical order: blocks written in turn are sorted by (i, j)
         bonds = bonds[np.lexsort((bonds[:, 1], bonds[:, 0]))]
-    if size_of(comm) == 1:
-        return Packing(
-            x=x,
-            y=y,
-            radius=radius,
-            box=tuple(box),
-            bonds=bonds,
-            phase=phase,
-            phase_names=phase_names,
-            meta=meta,
+    part = None
+    if size_of(comm) > 1:
+        counts = comm.allgather(len(x))
+        stats = allreduce_sum(np.array([len(bonds), radius.sum(), (radius**2).sum()], float), comm)
+        part = Part(
+            offsets=tuple(int(v) for v in np.concatenate([[0], np.cumsum(counts)])),
+            rank=int(comm.Get_rank()),
+            bonds_total=int(round(stats[0])),
+            radius_sum=float(stats[1]),
+            radius_sq_sum=float(stats[2]),
+            radius_max=float(allreduce_max(float(radius.max(initial=0.0)), comm)),
         )
-    counts = comm.allgather(len(x))
-    offsets = tuple(int(v) for v in np.concatenate([[0], np.cumsum(counts)]))
-    stats = np.array([len(bonds), radius.sum(), (radius**2).sum()], float)
-    stats = allreduce_sum(stats, comm)
-    part = Part(
-        offsets=offsets,
-        rank=int(comm.Get_rank()),
-        bonds_total=int(round(stats[0])),
-        radius_sum=float(stats[1]),
-        radius_sq_sum=float(stats[2]),
-        radius_max=float(allreduce_max(float(radius.max(initial=0.0)), comm)),
-    )
     return Packing(
         x=x,
         y=y,
