@@ -47,19 +47,10 @@ def lattice_block(nx: int, ny: int, spacing: float, comm):
     rank, size = comm.Get_rank(), comm.Get_size()
     rows = blocks.block_offsets(ny, size)
     j0, j1 = rows[rank], rows[rank + 1]
+    from toolkit.loading import lattice_rows
+
+    x, y, bonds = lattice_rows(nx, ny, spacing, j0, j1)
     row = spacing * np.sqrt(3.0) / 2.0
-    i, j = np.meshgrid(np.arange(nx), np.arange(j0, j1), indexing="xy")
-    x = ((i + 0.5 * (j % 2)) * spacing + 0.25 * spacing).ravel()
-    y = (j * row + 0.5 * row).ravel()
-    index = (j * nx + i).ravel()
-    ii, jj = i.ravel(), j.ravel()
-    up_left = ii + (jj % 2) - 1
-    nbrs = [
-        (jj * nx + (ii + 1) % nx),
-        (((jj + 1) % ny) * nx + up_left % nx),
-        (((jj + 1) % ny) * nx + (up_left + 1) % nx),
-    ]
-    bonds = np.sort(np.concatenate([np.column_stack([index, nb]) for nb in nbrs]), axis=1)
     offsets = tuple(nx * r for r in rows)
     (bonds,) = blocks.route(comm, blocks.owner_of(bonds[:, 0], offsets), bonds)  # to the first disk's rank
     return blocks.make_part(

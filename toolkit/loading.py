@@ -1038,8 +1038,27 @@ def triangular_lattice(nx: int, ny: int, spacing: float = 1e-3) -> Packing:
     """
     if nx < 4 or ny < 4 or ny % 2:
         raise InputError(f"triangular_lattice: nx={nx}, ny={ny}: need nx, ny >= 4 and ny even")
+    x, y, bonds = lattice_rows(nx, ny, spacing, 0, ny)
+    bonds = bonds[np.lexsort((bonds[:, 1], bonds[:, 0]))]  # the global order of distributed packings
     row = spacing * np.sqrt(3.0) / 2.0
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
+    return Packing(
+        x=x,
+        y=y,
+        radius=np.full(x.size, spacing / 2.0),
+        box=(0.0, nx * spacing, 0.0, ny * row),
+        bonds=bonds,
+        meta={"kind": "triangular lattice", "spacing": spacing},
+    )
+
+
+def lattice_rows(nx: int, ny: int, spacing: float, first: int, last: int):
+    """Rows ``first .. last - 1`` of :func:`triangular_lattice` (x, y, bonds (i, j) with i < j).
+
+    Bonds are those of the rows' disks to their right and upper neighbours (global indices
+    ``row * nx + column``), so the rows of all blocks together give every bond once.
+    """
+    row = spacing * np.sqrt(3.0) / 2.0
+    i, j = np.meshgrid(np.arange(nx), np.arange(first, last), indexing="xy")
     x = ((i + 0.5 * (j % 2)) * spacing + 0.25 * spacing).ravel()
     y = (j * row + 0.5 * row).ravel()
     index = (j * nx + i).ravel()
@@ -1051,17 +1070,8 @@ def triangular_lattice(nx: int, ny: int, spacing: float = 1e-3) -> Packing:
         (((jj + 1) % ny) * nx + up_left % nx),
         (((jj + 1) % ny) * nx + (up_left + 1) % nx),
     ]
-    bonds = np.concatenate([np.column_stack([index, nb]) for nb in nbrs])
-    bonds = np.sort(bonds, axis=1)
-    bonds = bonds[np.lexsort((bonds[:, 1], bonds[:, 0]))]  # the global order of distributed packings
-    return Packing(
-        x=x,
-        y=y,
-        radius=np.full(x.size, spacing / 2.0),
-        box=(0.0, nx * spacing, 0.0, ny * row),
-        bonds=bonds,
-        meta={"kind": "triangular lattice", "spacing": spacing},
-    )
+    bonds = np.sort(np.concatenate([np.column_stack([index, nb]) for nb in nbrs]), axis=1)
+    return x, y, bonds
 
 
 def lattice_stiffness(Kr: float, Ks: float = 0.0) -> np.ndarray:
