@@ -14,7 +14,7 @@ from toolkit import decks
 from toolkit.coefficients import BondStiffness, Coefficients, load_coefficients, parse_coefficients, series
 from toolkit.engine import deck_lines
 from toolkit.errors import InputError
-from toolkit.loading import effective_tensor, triangular_lattice
+from toolkit.loading import LoadProtocol, effective_tensor, triangular_lattice
 
 # -- coefficients ------------------------------------------------------------------------------
 
@@ -158,7 +158,9 @@ def test_run_folder_deck_runs_standalone_with_lmp_and_matches_the_driver(tmp_pat
     """The folder the toolkit writes reproduces its result with the wheel's ``lmp`` alone.
 
     The driver runs all six relaxations in one LAMMPS instance, restoring the reference before
-    each; gxy +e is the fifth. A fresh ``lmp`` run of that case alone must give the same stress.
+    each; gxy +e is the fifth. A fresh ``lmp`` run of that case alone must give the same stress:
+    step for step with the driver's plain damped relaxation (``coarse=0``), and within the stop
+    tolerance of the driver's default, coarse-corrected relaxation.
     """
     from dataclasses import replace
 
@@ -169,10 +171,14 @@ def test_run_folder_deck_runs_standalone_with_lmp_and_matches_the_driver(tmp_pat
         x=lattice.x + rng.uniform(-2e-5, 2e-5, lattice.n),
         y=lattice.y + rng.uniform(-2e-5, 2e-5, lattice.n),
     )
-    tensor = effective_tensor(packing, Coefficients.single(1e7, 3e6, 1e-3), out=tmp_path)
+    coefficients = Coefficients.single(1e7, 3e6, 1e-3)
+    tensor = effective_tensor(packing, coefficients, out=tmp_path, protocol=LoadProtocol(coarse=0))
+    default = effective_tensor(packing, coefficients)
     assert {p.name for p in tmp_path.iterdir()} >= {
         "load.lmp",
         "relax.lmp",
+        "relax_start.lmp",
+        "relax_stage.lmp",
         "system.lmp",
         "packing.data",
         "run_lmp.sh",
@@ -194,4 +200,9 @@ def test_run_folder_deck_runs_standalone_with_lmp_and_matches_the_driver(tmp_pat
     assert f"steps {run.steps} converged 1" in steps
     # same state, same steps: equal but for the summation order of a differently sorted atom list
     np.testing.assert_allclose(stress, run.stress, rtol=1e-9, atol=1e-9 * abs(run.stress[2]))
+    # the coarse-corrected relaxation stops on the same criterion: within 2 x tol (each side's
+    # remaining change is estimated below tol) of the norm of the stress
+    coarse_run = next(r for r in default.runs if r.case == "gxy" and r.strain > 0)
+    scale = np.linalg.norm(stress)
+    assert np.abs(np.subtract(coarse_run.stress, stress)).max() < 2 * LoadProtocol().tol * scale
     assert json.dumps(run.to_dict())  # plain values

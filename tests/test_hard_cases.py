@@ -149,10 +149,11 @@ def test_contrast_1000_to_1_at_50_50(tmp_path, cache):
     # far above the lower HS bound (~2.5x the soft phase here) and far below the upper one
     assert k > 1.5 * b["hs_lower"][0] and k < 0.2 * b["hs_upper"][0]
     assert mu > 1.5 * b["hs_lower"][1] and mu < 0.2 * b["hs_upper"][1]
-    # the slow relaxations take the staged path of relax.lmp (longer sampling, lower damping); the
-    # run folder still reproduces one of them alone with the wheel's lmp, step for step
+    # the run folder's deck alone (the wheel's lmp: plain damped relaxation, the staged path of
+    # relax.lmp for these slow modes) reaches the driver's coarse-corrected stress: each stops
+    # within its estimate of tol of equilibrium, the plain one's slow-tail estimate measured up to
+    # ~1.5 x off at high contrast (tests/test_coarse.py): 3 x tol of the stress norm
     gxy = next(r for r in result.dem.runs if r.case == "gxy" and r.strain > 0)
-    assert gxy.steps > 1000  # staged
     out = subprocess.run(
         [str(Path(sys.executable).parent / "lmp"), "-in", "load.lmp", "-var", "case", "gxy"]
         + ["-var", "strain", "1e-4", "-log", "none"],
@@ -162,10 +163,18 @@ def test_contrast_1000_to_1_at_50_50(tmp_path, cache):
         timeout=300,
     )
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    assert f"rve-toolkit load gxy strain 1e-4: steps {gxy.steps} converged 1" in out.stdout
+    steps = next(
+        x for x in out.stdout.splitlines() if x.startswith("rve-toolkit load gxy strain 1e-4: steps")
+    )
+    assert "converged 1" in steps
+    assert int(steps.split()[6]) > 1000  # staged
     line = next(x for x in out.stdout.splitlines() if "stress (Pa per unit thickness" in x).split()
     stress = [float(line[line.index(key) + 1]) for key in ("xx", "yy", "xy")]
-    np.testing.assert_allclose(stress, gxy.stress, rtol=1e-9, atol=1e-9 * max(map(abs, gxy.stress)))
+    tol = result.dem.meta["protocol"]["tol"]
+    assert np.abs(np.subtract(stress, gxy.stress)).max() < 3 * tol * np.linalg.norm(stress), (
+        stress,
+        gxy.stress,
+    )
 
 
 def test_quarter_pores(tmp_path, cache):

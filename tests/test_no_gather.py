@@ -158,7 +158,8 @@ def test_no_per_atom_array_in_any_collective(runs):
     for ranks in (2, 3):
         r = runs[ranks]
         # per-atom arrays would be ~N long; the largest legitimate payloads are a few hundred
-        # (the merged cross-rank cluster pairs, the 16 x 16 image, calibration tables)
+        # (the merged cross-rank cluster pairs, the 16 x 16 image, calibration tables, and the
+        # coarse-correction grid's per-node arrays: ~N / 17 rows at a spacing of 4 diameters)
         assert r["largest"] < N / 10, (ranks, r["largest"], r["what"])
 
 

@@ -310,7 +310,7 @@ def test_lammps_error_in_one_load_case_names_stage_and_deck_line(
     def run_deck(self, deck, *, variables=None):
         v = dict(variables or {})
         if v.get("case") == "gxy" and float(v["strain"]) < 0:
-            v["strain"] = "1e-4*v_nonesuch"  # a bad deck variable: LAMMPS fails in relax.lmp
+            v["strain"] = "1e-4*v_nonesuch"  # a bad deck variable: LAMMPS fails in relax_start.lmp
         return real(self, deck, variables=v)
 
     with monkeypatch.context() as mp:
@@ -318,10 +318,12 @@ def test_lammps_error_in_one_load_case_names_stage_and_deck_line(
         code, out, err = cli("run", case_file, "--out", run_dir)
     assert code == 1
     last = err.strip().splitlines()[-1]
-    assert last.startswith("rve-toolkit run: EngineError: loading, case gxy at strain -1e-04: relax.lmp:")
+    assert last.startswith(
+        "rve-toolkit run: EngineError: loading, case gxy at strain -1e-04: relax_start.lmp:"
+    )
     # the failing deck line, quoted, with LAMMPS's own message
     assert re.search(
-        r"relax\.lmp:\d+: LAMMPS error in 'if \"\$\{case\} == gxy\" then .*': Variable strain", last
+        r"relax_start\.lmp:\d+: LAMMPS error in 'if \"\$\{case\} == gxy\" then .*': Variable strain", last
     )
     assert f"completed stages kept in {run_dir / 'results.h5'}" in last
     assert f"--resume {run_dir}" in last

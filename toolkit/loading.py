@@ -100,6 +100,7 @@ __all__ = [
     "write_run_folder",
     "setup_engine",
     "relax_case",
+    "coarse_grid_of",
     "run_case",
     "effective_tensor",
     "triangular_lattice",
@@ -141,6 +142,12 @@ class LoadProtocol:
         Translational and rotational damping rate as a fraction of omega_max.
     contacts : bool
         Unbonded pairs in contact interact (``pair_style granular``), else ``pair_style zero``.
+    coarse : float
+        Spacing of the coarse-correction grid (:mod:`toolkit.coarse`) in mean disk diameters;
+        0 relaxes by damped dynamics alone (the standalone deck's way: the steps then grow as
+        ~sqrt(N)).
+    cycle : int
+        Steps of damped dynamics between two coarse corrections.
     """
 
     strain: float = 1e-4
@@ -153,6 +160,8 @@ class LoadProtocol:
     damping: float = 0.05
     damping_rot: float = 0.05
     contacts: bool = False
+    coarse: float = 4.0
+    cycle: int = 50
 
     def __post_init__(self):
         positive = {
@@ -172,7 +181,11 @@ class LoadProtocol:
             value = getattr(self, name)
             if not (0 <= value < 1):
                 raise InputError(f"protocol: {name}={value} must be in [0, 1) (fraction of omega_max)")
-        for name in ("check", "max_steps"):
+        if not (isinstance(self.coarse, (int, float)) and (self.coarse == 0 or 1 <= self.coarse < np.inf)):
+            raise InputError(
+                f"protocol: coarse={self.coarse!r} must be 0 (off) or a grid spacing >= 1 mean diameter"
+            )
+        for name in ("check", "max_steps", "cycle"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise InputError(f"protocol: {name}={value!r} must be an integer >= 1")
@@ -713,7 +726,7 @@ def write_run_folder(
     *,
     comm=None,
 ):
-    """Write load.lmp, relax.lmp, packing.data, system.lmp and run_lmp.sh into ``folder``.
+    """Write load.lmp, relax.lmp (+ relax_start, relax_stage), packing.data, system.lmp, run_lmp.sh.
 
     Collective with ``comm`` of more than one rank (every rank calls it; a whole packing is
     distributed first): the dynamics are planned together, the data file is streamed through
@@ -757,9 +770,12 @@ def _write_decks(folder: Path, settings, protocol: LoadProtocol) -> None:
     (folder / "load.lmp").write_text(deck)
     (folder / "relax.lmp").write_text(decks.template_path("relax").read_text())
     (folder / "relax_stage.lmp").write_text(decks.template_path("relax_stage").read_text())
+    for name in ("relax_start", "relax_finish"):
+        (folder / f"{name}.lmp").write_text(decks.template_path(name).read_text())
     lines = [
         "#!/bin/sh",
-        "# the relaxations toolkit.loading ran, with the wheel's lmp executable",
+        "# the relaxations toolkit.loading ran, with the wheel's lmp executable: plain damped dynamics,"
+        "# without the driver's coarse-scale corrections (the same stress within the tolerance)",
         'cd "$(dirname "$0")"',
     ]
     for case in CASES:
@@ -787,6 +803,8 @@ def setup_engine(engine, folder: str | os.PathLike) -> float:
             "data": folder / "packing.data",
             "system": folder / "system.lmp",
             "stage_file": folder / "relax_stage.lmp",
+            "start_file": folder / "relax_start.lmp",
+            "finish_file": folder / "relax_finish.lmp",
             "relax": "no",
         },
     )
@@ -795,11 +813,23 @@ def setup_engine(engine, folder: str | os.PathLike) -> float:
 
 
 def relax_case(
-    engine, folder: str | os.PathLike, case: str, strain: float, protocol: LoadProtocol
+    engine,
+    folder: str | os.PathLike,
+    case: str,
+    strain: float,
+    protocol: LoadProtocol,
+    *,
+    grid=None,
+    dynamics: Dynamics | None = None,
 ) -> LoadRun:
-    """Run ``relax.lmp`` of ``folder`` in a set-up ``engine`` (:func:`setup_engine`); check the result.
+    """Relax one load case in a set-up ``engine`` (:func:`setup_engine`); check the result.
 
-    Any number of relaxations may follow one setup: each starts from the restored reference.
+    Runs ``relax_start.lmp`` (reference restored, strain step) and ``relax_finish.lmp`` (damped
+    relaxation until the deck's stop criterion holds) of ``folder``: what ``relax.lmp`` and a
+    standalone ``lmp -in load.lmp`` do. With a :class:`~toolkit.coarse.CoarseGrid` (and the run's
+    ``dynamics``, for the damping per type), cycles of ``protocol.cycle`` damped steps each followed
+    by a coarse correction come in between (:func:`_coarse_relax`); the same criterion then holds
+    sooner. Any number of relaxations may follow one setup: each starts from the restored reference.
 
     Raises
     ------
@@ -810,13 +840,18 @@ def relax_case(
 
     lammps = load_lammps()
     folder = Path(folder)
+    if grid is not None and dynamics is None:
+        raise InputError("relax_case: a coarse grid needs the run's dynamics (damping per atom type)")
     for name in ("case", "strain"):  # index variables: redefining needs a delete first
         engine.command(f"variable {name} delete", where="relax_case")
     engine.comm.Barrier()
     t0 = time.perf_counter()
     where = f"load case {case} at strain {strain:+.3g}"
+    variables = {"case": case, "strain": repr(float(strain))}
     try:
-        engine.run_deck(folder / "relax.lmp", variables={"case": case, "strain": repr(float(strain))})
+        engine.run_deck(folder / "relax_start.lmp", variables=variables)
+        coarse_state = _coarse_relax(engine, grid, dynamics, protocol) if grid is not None else None
+        engine.run_deck(folder / "relax_finish.lmp")
     except EngineError as exc:
         if any(sign in str(exc) for sign in _BLOWUP):
             raise ConvergenceError(
@@ -828,22 +863,20 @@ def relax_case(
     seconds = time.perf_counter() - t0
     lmp = engine.lmp
     steps = int(lmp.extract_global("ntimestep")) - int(round(float(lmp.extract_variable("step0"))))
-    var = {
-        name: float(lmp.extract_variable(name))
-        for name in (
-            "res_f",
-            "res_t",
-            "err_est",
-            "converged",
-            "unstable",
-            "e_kin",
-            "sxx",
-            "syy",
-            "sxy",
-            "dscale",
-            "period",
-        )
-    }
+    names = (
+        "res_f",
+        "res_t",
+        "unstable",
+        "e_kin",
+        "sxx",
+        "syy",
+        "sxy",
+        "err_est",
+        "converged",
+        "dscale",
+        "period",
+    )
+    var = {name: float(lmp.extract_variable(name)) for name in names}
     if var["unstable"] > 0.5:
         raise ConvergenceError(
             f"{where}: unstable at step {steps}: kinetic energy {var['e_kin']:.3g} J exceeds the energy the "
@@ -863,6 +896,14 @@ def relax_case(
         var["dscale"],
         int(var["period"]),
     )
+    if coarse_state is not None:
+        log.debug(
+            "%s: %d coarse corrections (%s), last line-search length %.3g",
+            where,
+            coarse_state["corrections"],
+            coarse_state["handover"],
+            coarse_state["alpha"],
+        )
     nlocal = int(lmp.extract_global("nlocal"))
     satom = lmp.numpy.extract_compute("satom", lammps.LMP_STYLE_ATOM, lammps.LMP_TYPE_ARRAY)
     area = float(lmp.get_thermo("vol"))  # current (strained) cell area: Cauchy stress, as compute pressure
@@ -881,6 +922,79 @@ def relax_case(
         stress=tuple(float(s) for s in sigma),
         pressure_check=check,
         seconds=seconds,
+    )
+
+
+def _stress_norm(s: np.ndarray) -> float:
+    """Norm of a Voigt stress (xx, yy, xy) with the shear counted twice (the deck's s_norm)."""
+    return float(np.sqrt(s[0] ** 2 + s[1] ** 2 + 2 * s[2] ** 2))
+
+
+def _coarse_relax(engine, grid, dyn: Dynamics, protocol: LoadProtocol) -> dict:
+    """Cycles of damped dynamics and coarse corrections, up to the hand-over to relax_finish.lmp.
+
+    The hand-over test is the deck's criterion on the cycle scale: the remaining change of the
+    average stress, extrapolated geometrically from its changes over the last two cycles
+    (d2 / (1 - d2/d1), ratio capped at 0.99), below ``tol``, with the residual force and torque
+    below ``force_tol``. Each cycle's change includes its correction, so the estimate follows
+    the two-level iteration's own geometric convergence. The cycles also stop when they stall: the
+    latest change above half the one four cycles back (at high contrast the Voigt operator's
+    corrections stop helping, measured at 1000:1, and the damped dynamics carries on alone). The
+    deck's own criterion then decides convergence, from fresh windows. Returns what it did.
+    """
+    from . import coarse
+
+    lmp = engine.lmp
+
+    def stress() -> np.ndarray:
+        return np.array([float(lmp.extract_variable(n)) for n in ("sxx", "syy", "sxy")])
+
+    step0 = int(round(float(lmp.extract_variable("step0"))))
+    end = step0 + protocol.step_limit
+    history: list[np.ndarray] = []
+    changes: list[float] = []
+    state = {"corrections": 0, "alpha": float("nan"), "handover": "step limit"}
+    while int(lmp.extract_global("ntimestep")) + protocol.cycle < end:
+        engine.command(f"run {protocol.cycle}", where="coarse relaxation")
+        if float(lmp.extract_variable("unstable")) > 0.5:
+            state["handover"] = "unstable"
+            break
+        fix = coarse.correct(engine, grid, stress, dyn.gamma_t, dyn.gamma_r)
+        state["corrections"] += 1
+        state["alpha"] = fix.alpha
+        history.append(stress())
+        if len(history) < 2:
+            continue
+        changes.append(_stress_norm(history[-1] - history[-2]) / (_stress_norm(history[-1]) + 1e-300))
+        if len(changes) >= 5 and changes[-1] > 0.5 * changes[-5]:
+            state["handover"] = "stalled"
+            break
+        if len(changes) >= 2:
+            q = min(changes[-1] / (changes[-2] + 1e-300), 0.99)
+            res_f, res_t = (float(lmp.extract_variable(n)) for n in ("res_f", "res_t"))
+            if changes[-1] / (1.0 - q) < protocol.tol and max(res_f, res_t) < protocol.force_tol:
+                state["handover"] = "converged"
+                break
+    return state
+
+
+def coarse_grid_of(packing: Packing, coefficients: Coefficients, protocol: LoadProtocol, *, comm=None):
+    """The :class:`~toolkit.coarse.CoarseGrid` of ``packing``'s bonds (collective for a distributed one)."""
+    from .coarse import coarse_grid
+
+    ends = _Ends(packing, comm)
+    _, _, names = packing_types(packing, ends.comm)
+    k = _bond_k(packing, coefficients.for_packing(names), ends=ends)
+    d, _ = _vectors(packing, ends)
+    xy = np.column_stack([packing.x[ends.i], packing.y[ends.i]])
+    return coarse_grid(
+        packing.box,
+        xy - 0.5 * d,
+        d,
+        k,
+        diameter=2.0 * packing.mean_radius,
+        spacing=protocol.coarse,
+        comm=ends.comm,
     )
 
 
@@ -964,6 +1078,9 @@ def effective_tensor(
     total = len(cases) * len(_strains(protocol))
     todo = [(c, e) for c in cases for e in _strains(protocol) if (c, float(e)) not in done]
     setup_seconds = 0.0
+    grid = (
+        coarse_grid_of(packing, coefficients, protocol, comm=comm) if todo and protocol.coarse > 0 else None
+    )
     try:
         with Engine(comm=comm) as engine:
             if todo:
@@ -973,7 +1090,7 @@ def effective_tensor(
                     if (case, float(e)) in done:
                         runs.append(done[(case, float(e))])
                         continue
-                    run = relax_case(engine, folder, case, e, protocol)
+                    run = relax_case(engine, folder, case, e, protocol, grid=grid, dynamics=dyn)
                     runs.append(run)
                     log.info(
                         "%s %+.1e: %d steps, residual %.2e/%.2e, %.2f s",
