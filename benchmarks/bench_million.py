@@ -74,7 +74,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--nx", type=int, default=1000)
     parser.add_argument("--ny", type=int, default=1000, help="even")
-    parser.add_argument("--steps", type=int, default=2000, help="relaxation steps to time")
+    parser.add_argument("--steps", type=int, default=2000, help="relaxation steps to time (cut run)")
+    parser.add_argument(
+        "--full",
+        action="store_true",
+        help="run the whole loading instead (six converged relaxations with the default protocol, "
+        "coarse-scale corrections on) and report C, the steps and the seconds of each relaxation",
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
 
@@ -112,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     cal = calibrate_case(case, particles=16000, r_mean=tagged.mean_radius, comm=comm)
     seconds["calibration (cached table)"] = time.perf_counter() - t0
 
+    if args.full:
+        return full_loading(tagged, cal.coefficients(), case, comm, seconds, memory, report, args)
     protocol = replace(LoadProtocol(), max_steps=args.steps)
     folder = Path(tempfile.mkdtemp(prefix="rve-million-")) if comm.Get_rank() == 0 else None
     folder = Path(comm.bcast(str(folder) if folder else None, root=0))
@@ -153,6 +161,42 @@ def main(argv: list[str] | None = None) -> int:
         import shutil
 
         shutil.rmtree(folder, ignore_errors=True)
+    return 0
+
+
+def full_loading(tagged, coefficients, case, comm, seconds, memory, report, args) -> int:
+    """The run's loading stage on the lattice, to convergence: effective_tensor, default protocol."""
+    from toolkit.loading import effective_tensor
+    from toolkit.parallel import say
+
+    def progress(run, done, total):
+        say(
+            f"  {run.case} {run.strain:+.0e}: {run.steps} steps, {run.seconds:.1f} s ({done}/{total})",
+            file=sys.stderr,
+        )
+
+    t0 = time.perf_counter()
+    dem = effective_tensor(tagged, coefficients, comm=comm, plane=case.plane, progress=progress)
+    seconds["loading (6 relaxations, converged)"] = time.perf_counter() - t0
+    memory["loading"] = peak_mib(comm)
+    steps = [r.steps for r in dem.runs]
+    out = {
+        "n_disks": tagged.n,
+        "n_bonds": tagged.n_bonds,
+        "ranks": comm.Get_size(),
+        "removed": {"void": report.removed_void, "disconnected": report.removed_disconnected},
+        "seconds": seconds,
+        "seconds_per_relaxation": [r.seconds for r in dem.runs],
+        "load_steps": steps,
+        "stress_error_estimates": [r.stress_error for r in dem.runs],
+        "atom_steps_per_second": tagged.n * sum(steps) / sum(r.seconds for r in dem.runs),
+        "C_GPa": (np.asarray(dem.C_sym) / 1e9).round(4).tolist(),
+        "protocol": dem.meta["protocol"],
+        "peak_memory_mib_per_rank": memory,
+    }
+    say(json.dumps(out, indent=2))
+    if args.json and comm.Get_rank() == 0:
+        args.json.write_text(json.dumps(out, indent=2))
     return 0
 
 
