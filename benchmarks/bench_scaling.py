@@ -10,8 +10,10 @@ peak memory per rank; then
 
 - the exponent of the total cost in N (least-squares fit of log seconds on log N, runs on
   ``--ranks`` ranks),
-- the exponent of the load steps per relaxation in N (damped relaxation: about 1/2 expected if
-  the slowest, system-size mode limited it; see the note printed with the result),
+- the exponent of the load steps per relaxation in N (plain damped relaxation, ``--coarse 0``:
+  about 1/2, the slowest, system-size mode limits it; with the default coarse-grid corrections
+  about 0; see the note printed with the result); ``--coarse 4,0`` loads each packing both ways
+  and prints the ratio of seconds side by side,
 - the parallel efficiency from 1 to 2 ranks at every N in ``--efficiency`` (goal >= 80 % at
   N >= 64k): t1 / (2 t2), both measured in this run, one after the other.
 
@@ -34,6 +36,7 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,14 +45,16 @@ REPO = Path(__file__).resolve().parents[1]
 CASE = REPO / "examples" / "oil_shale" / "case.toml"
 
 
-def child(n: int, seed: int, cases: tuple[str, ...] = ("exx", "eyy", "gxy")) -> dict:
+def child(
+    n: int, seed: int, cases: tuple[str, ...] = ("exx", "eyy", "gxy"), coarse: tuple[float, ...] = (4.0,)
+) -> dict:
     """One run of the stages at N disks on every rank of COMM_WORLD; rank 0 returns the figures."""
     import resource
 
     from toolkit.api import calibrate_case, case_phase_map
     from toolkit.case import load_case
     from toolkit.engine import mpi_comm
-    from toolkit.loading import effective_tensor
+    from toolkit.loading import LoadProtocol, effective_tensor
     from toolkit.packing import make_packing, tag_packing
     from toolkit.parallel import say
 
@@ -70,10 +75,20 @@ def child(n: int, seed: int, cases: tuple[str, ...] = ("exx", "eyy", "gxy")) -> 
     cal = calibrate_case(case, particles=min(n, 16000), r_mean=tagged.mean_radius, comm=comm)
     t_cal = time.perf_counter() - t0
     coefficients = cal.coefficients()
-    t0 = time.perf_counter()
-    dem = effective_tensor(tagged, coefficients, comm=comm, plane=case.plane, cases=cases)
-    t_load = time.perf_counter() - t0
-    say(f"  N={n}: loading {t_load:.1f} s, steps {[r.steps for r in dem.runs]}", file=sys.stderr)
+    variants = {}
+    for spacing in coarse:  # the same packing loaded with each coarse-grid spacing, one after the other
+        protocol = replace(LoadProtocol(), coarse=spacing)
+        t0 = time.perf_counter()
+        dem = effective_tensor(
+            tagged, coefficients, comm=comm, plane=case.plane, cases=cases, protocol=protocol
+        )
+        t_load = time.perf_counter() - t0
+        say(
+            f"  N={n}: loading (coarse={spacing:g}) {t_load:.1f} s, steps {[r.steps for r in dem.runs]}",
+            file=sys.stderr,
+        )
+        variants[spacing] = (t_load, dem)
+    t_load, dem = variants[coarse[0]]
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # MiB (Linux: kB)
     peak_max = comm.allreduce(peak, op=_mpi_max())
     load_steps = [r.steps for r in dem.runs]
@@ -95,6 +110,12 @@ def child(n: int, seed: int, cases: tuple[str, ...] = ("exx", "eyy", "gxy")) -> 
         },
         "peak_memory_mib_per_rank": peak_max,
         "C": dem.C_sym.tolist(),
+        "coarse": coarse[0],
+        "other_coarse": {
+            str(c): {"seconds": t, "load_steps": [r.steps for r in d.runs], "C": d.C_sym.tolist()}
+            for c, (t, d) in variants.items()
+            if c != coarse[0]
+        },
     }
 
 
@@ -104,8 +125,21 @@ def _mpi_max():
     return MPI.MAX
 
 
-def run_child(n: int, ranks: int, seed: int, timeout: float, cases: str = "exx,eyy,gxy") -> dict:
-    cmd = [sys.executable, __file__, "--child", str(n), "--seed", str(seed), "--cases", cases]
+def run_child(
+    n: int, ranks: int, seed: int, timeout: float, cases: str = "exx,eyy,gxy", coarse: str = "4"
+) -> dict:
+    cmd = [
+        sys.executable,
+        __file__,
+        "--child",
+        str(n),
+        "--seed",
+        str(seed),
+        "--cases",
+        cases,
+        "--coarse",
+        coarse,
+    ]
     if ranks > 1:
         mpirun = Path(sys.executable).parent / "mpirun"
         cmd = [str(mpirun) if mpirun.exists() else "mpirun", "-np", str(ranks), *cmd]
@@ -138,11 +172,23 @@ def main(argv: list[str] | None = None) -> int:
         help="load cases to run (each at +e and -e); fewer cases time a large N in less time, and "
         "its loading seconds then cover those cases only",
     )
+    parser.add_argument(
+        "--coarse",
+        default="4",
+        help="coarse-correction grid spacing(s) in diameters, 0 = plain damped relaxation; a list "
+        "(e.g. 4,0) loads the same packing with each, one after the other: the first fills the "
+        "table and the fits, the others are printed beside it with the ratio of seconds",
+    )
     parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
     if args.child:
-        result = child(args.child, args.seed, tuple(args.cases.split(",")))
+        result = child(
+            args.child,
+            args.seed,
+            tuple(args.cases.split(",")),
+            tuple(float(c) for c in args.coarse.split(",")),
+        )
         from toolkit.parallel import is_root
 
         if is_root():
@@ -159,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     for n in sorted(set(sizes) | set(eff_sizes)):
         counts = sorted({1, 2} | ({args.ranks} if n in sizes else set())) if n in eff_sizes else [args.ranks]
         for ranks in counts:
-            r = run_child(n, ranks, args.seed, args.timeout, args.cases)
+            r = run_child(n, ranks, args.seed, args.timeout, args.cases, args.coarse)
             runs.append(r)
             s, a = r["seconds"], r["atom_steps_per_second"]
             print(
@@ -169,6 +215,15 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
             print(f"{'':>8} load steps per relaxation ({args.cases}, +e -e): {r['load_steps']}", flush=True)
+            for c, other in r["other_coarse"].items():
+                dc = np.abs(np.subtract(other["C"], r["C"])).max() / np.abs(r["C"]).max()
+                print(
+                    f"{'':>8} coarse={float(c):g} instead of {r['coarse']:g}: "
+                    f"loading {other['seconds']:.1f} s "
+                    f"= {other['seconds'] / s['loading']:.2f} x, steps {other['load_steps']}, "
+                    f"max |dC| / max |C| = {dc:.1e}",
+                    flush=True,
+                )
 
     serial = [r for r in runs if r["ranks"] == args.ranks]
     ns = [r["n_disks"] for r in serial]
@@ -198,13 +253,16 @@ def main(argv: list[str] | None = None) -> int:
         f"FIRE steps ~ N^{summary['exponent_fire_steps']:.2f}"
     )
     print(
-        "  damped relaxation limited by the box-size mode would need steps ~ N^0.5 "
-        "(slowest frequency ~ 1/L); "
+        "  damped relaxation limited by the box-size mode needs steps ~ N^0.5 (slowest frequency "
+        "~ 1/L); "
         + (
-            "the measured exponent is below that: the affine start leaves mostly local, non-affine "
-            "relaxation, whose slow modes are set by the microstructure (phases, pores), not the box"
-            if a < 0.4
+            "the measured exponent is far below that: the coarse-grid corrections (toolkit.coarse) "
+            "take out the long waves, the damped steps only settle waves shorter than a few grid "
+            "spacings, whose number does not grow with N"
+            if args.coarse.split(",")[0] not in ("0", "0.0") and a < 0.25
             else "the measured exponent is close to it: the box-size mode limits convergence"
+            if a >= 0.4
+            else "the measured exponent is below that: slow modes set by the microstructure"
         )
     )
     for n, e in summary["efficiency_1_to_2"].items():

@@ -276,7 +276,9 @@ def test_random_packing_tensor_is_accurate_symmetric_positive_and_near_isotropic
     assert t.symmetry_error < 5e-3 and t.positive_definite
     # a single-phase random packing is close to isotropic; 1000 disks leave ~1-2 % anisotropy
     assert t.anisotropy < 0.05, f"anisotropy {t.anisotropy:.3f}"
-    assert max(t.steps().values()) <= 400  # two relaxations per case
+    # two relaxations per case, each at least 3 coarse cycles of 50 steps and the deck's 6 checks
+    # (plain damped dynamics alone: ~150-200 at this size; the cycles pay off from ~16k disks)
+    assert max(t.steps().values()) <= 500
     res = t.residual()
     assert all(r["force"] < default.force_tol and r["stress_error"] < default.tol for r in res.values())
 
@@ -437,3 +439,13 @@ def test_completed_relaxations_are_reused_and_progress_is_reported(pack1k, coeff
     assert len(again) == 3 and set(again) <= {"eyy", "gxy"}
     assert resumed.runs[:3] == full.runs[:3]
     assert rel(resumed.C, full.C) < 1e-12
+
+
+def test_cli_load_bad_coarse_spacing_is_a_one_line_input_error(tmp_path, cli):
+    save_packing(tmp_path / "lattice.h5", triangular_lattice(4, 4))
+    coeffs = tmp_path / "coeffs.toml"
+    coeffs.write_text("[coefficients.solid]\nKr = 1e7\nKs = 0.0\nKb = 0.0\n")
+    code, out, err = cli("load", tmp_path / "lattice.h5", "--coefficients", coeffs, "--coarse", "0.5")
+    assert code == 2
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("rve-toolkit load: error: protocol: coarse=0.5 must be 0 (off) or a grid spacing")

@@ -293,7 +293,7 @@ def cmd_load(args) -> int:
     from .atomic import atomic_open
     from .loading import LoadProtocol
 
-    protocol = LoadProtocol(strain=args.strain, tol=args.tol, force_tol=args.force_tol)
+    protocol = LoadProtocol(strain=args.strain, tol=args.tol, force_tol=args.force_tol, coarse=args.coarse)
     out_dir = Path(args.out) if args.out else None
     say(f"loading {args.packing}: load cases exx, eyy, gxy at +e and -e ...", file=sys.stderr)
     tensor = load_packing_tensor(
@@ -509,6 +509,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strain", type=float, default=1e-4, help="strain amplitude (default 1e-4)")
     p.add_argument("--tol", type=float, default=3e-4, help="stress error tolerance (default 3e-4)")
     p.add_argument("--force-tol", type=float, default=1e-2, help="residual force tolerance (default 1e-2)")
+    p.add_argument(
+        "--coarse",
+        type=float,
+        default=4.0,
+        help="coarse-correction grid spacing in mean diameters, 0 = plain damped relaxation (default 4)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_load)
 

@@ -216,6 +216,10 @@ class Correction:
     stress_change: float
 
 
+#: trailing shape of the per-atom arrays read (for a rank without atoms)
+_WIDTH = {"type": (), "x": (3,), "v": (3,), "f": (3,), "omega": (3,), "torque": (3,), "quat": (4,)}
+
+
 class _Atoms:
     """This rank's LAMMPS atoms now (re-read after every run: runs may sort or migrate atoms)."""
 
@@ -225,14 +229,19 @@ class _Atoms:
         lammps = load_lammps()
         self.lmp = lmp
         self.rows = rows = int(lmp.extract_global("nlocal"))
-        ref = lmp.numpy.extract_fix("reference", lammps.LMP_STYLE_ATOM, lammps.LMP_TYPE_ARRAY)
-        ref = np.asarray(ref)[:rows] if rows else np.zeros((0, 2))
+        ref = (
+            lmp.numpy.extract_fix("reference", lammps.LMP_STYLE_ATOM, lammps.LMP_TYPE_ARRAY) if rows else None
+        )
+        ref = np.asarray(ref)[:rows] if ref is not None else np.zeros((0, 2))
         self.weights = grid.weights(ref[:, 0], ref[:, 1])
         self.kind = self._get("type") - 1
         self.gamma_t, self.gamma_r = gamma_t, gamma_r
 
     def _get(self, name: str) -> np.ndarray:
-        return self.lmp.numpy.extract_atom(name)[: self.rows]
+        values = self.lmp.numpy.extract_atom(name) if self.rows else None
+        if values is None:  # a rank without atoms: LAMMPS gives no array
+            return np.zeros((0,) + _WIDTH[name])
+        return values[: self.rows]
 
     def residual(self):
         """Elastic force (rows, 2) and torque (rows,): the total minus the damping force."""

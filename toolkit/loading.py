@@ -5,13 +5,15 @@ From a :class:`~toolkit.packing_store.Packing` and per-phase
 ``load.lmp`` and ``relax.lmp``, the data file, the generated ``system.lmp``, ``run_lmp.sh``), runs
 the three load cases exx, eyy, gxy at +e and -e through the LAMMPS Python interface, reads the
 stress from per-atom virials and returns an :class:`~toolkit.stress.EffectiveTensor`. The six
-relaxations share one LAMMPS instance (one ``read_data``): ``relax.lmp`` restores the unstrained
-reference exactly before each, and a fresh ``lmp -in load.lmp`` of any one case gives the same
-stress to round-off (``tests/test_decks.py``; a slow, staged one in ``tests/test_hard_cases.py``): every
-relaxation starts at a multiple of 8 checks, so the delay line samples at the same relative steps.
+relaxations share one LAMMPS instance (one ``read_data``): ``relax_start.lmp`` restores the
+unstrained reference exactly before each. A fresh ``lmp -in load.lmp`` of any one case (plain
+damped relaxation) gives the stress of the driver's ``coarse=0`` relaxation to round-off, and of
+its default, coarse-corrected one within the tolerance (``tests/test_decks.py``; a slow, staged
+one in ``tests/test_hard_cases.py``): every relaxation starts at a multiple of 8 checks, so the
+delay line samples at the same relative steps.
 
-Protocol (why a relaxation takes ~100 steps)
---------------------------------------------
+Protocol (why a relaxation takes a few hundred steps at any N)
+--------------------------------------------------------------
 - **Affine start.** Each relaxation starts from the unstrained bonded reference with the strain
   applied through the box with ``remap`` (``change_box``): every disk starts at its affine
   position, and for gxy every disk also starts rotated by the macroscopic spin -e/2. Only the
@@ -57,6 +59,20 @@ Protocol (why a relaxation takes ~100 steps)
   with Ks/Kr 0.1-1, Kb > 0 and phase contrasts 0.1-30. Angles below ~1e-8 rad are noise in
   bpm/rotational (acos); the residual floor is ~2e-5 at e = 1e-4 on random packs and ~1e-3 on
   perfect lattices (where a third of the bonds do not rotate at all), well below force_tol.
+- **Coarse-scale corrections** (``protocol.coarse``, default a grid of 4 mean diameters;
+  :mod:`toolkit.coarse`). Damped dynamics alone needs ~sqrt(N) steps: the non-affine field's
+  longest waves span the cell (measured N^0.57 per relaxation, 1440-2960 steps at 16k-64k on the
+  oil-shale sample). Between ``relax_start.lmp`` and ``relax_finish.lmp`` the driver runs cycles
+  of ``protocol.cycle`` (50) damped steps, each followed by one correction of the long waves on a
+  periodic bilinear grid (Voigt stiffness of the bonds per element, one sparse LU per run, exact
+  line search on the linear response: a descent step whatever the operator's error). The cycles
+  hand over to relax_finish.lmp when their own geometric estimate of the remaining stress change
+  is below ``tol`` or when they stall (latest change above half the one four cycles back: at
+  1000:1 the Voigt operator's corrections stop helping); the deck's stop criterion, from fresh
+  windows, then decides convergence as in a plain relaxation. 16k: 460-610 steps per relaxation
+  instead of 1440-2160, C within 2e-4 of a tight reference; 64k: ~450 steps for exx instead of
+  2960 (the count no longer grows with N). ``coarse=0`` gives the plain relaxation, step for
+  step what a standalone ``lmp -in load.lmp`` of the run folder does.
 - **Failures are errors.** Reaching ``max_steps`` raises :class:`~toolkit.errors.ConvergenceError`
   naming the residuals reached; kinetic energy above the elastic energy the strain step put in
   (impossible with damping) or NaN raises it as an instability; lost atoms are a LAMMPS error.
