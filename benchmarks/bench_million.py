@@ -1,26 +1,25 @@
-"""The distributed pipeline at 10^6 disks: memory per rank and cost per step, with a step budget.
+"""The distributed pipeline at 10^6 disks: memory per rank, cost per step, the whole loading stage.
 
-A whole 1M-disk run does not fit a 2-core machine's day (``bench_scaling.py``'s exponents put its
-relaxations at ~9 h on 2 ranks), so this benchmark runs every stage of a run at that size except
-the long tail of the relaxations, and reports what it measured:
+Every stage of a run at that size except the random packing (FIRE at 10^6 disks is ~1.7 h of a
+2-core machine by bench_scaling.py's exponent), on a bonded lattice:
 
 1. a bonded periodic triangular lattice of N disks built block by block (each rank makes only
    its own rows and the bonds of its rows: no rank holds the whole packing);
 2. tagging with the oil-shale image (20 mm, laminated, with pores), distributed;
-3. the run folder (data file streamed through rank 0, dynamics planned from per-rank sums and the
-   distributed Lanczos estimate of the highest frequency), LAMMPS setup (read_data), and one
-   relaxation of the first load case cut off after ``--steps`` steps;
-4. seconds of each stage, atom-steps per second of the relaxation, peak memory per rank.
+3. ``--full``: the run's loading stage, ``effective_tensor`` with the default protocol (run
+   folder, dynamics plan, coarse grid, six relaxations to convergence): C, steps and seconds of
+   each relaxation. Without it: the run folder, LAMMPS setup and one relaxation of the first load
+   case cut off after ``--steps`` steps (the cost per step alone);
+4. seconds of each stage, atom-steps per second of the relaxations, peak memory per rank.
 
 Run::
 
-    mpirun -np 2 python benchmarks/bench_million.py                 # 1000 x 1000 lattice
-    mpirun -np 2 python benchmarks/bench_million.py --nx 500 --ny 500
+    mpirun -np 2 python benchmarks/bench_million.py --full          # 1000 x 1000 lattice, converged
+    mpirun -np 2 python benchmarks/bench_million.py --steps 500     # cost per step only
+    mpirun -np 2 python benchmarks/bench_million.py --nx 500 --ny 500 --full
 
 A lattice has 6 bonds per disk against ~4.15 in the toolkit's random packings: its step cost is
-an upper bound for a packing of the same N. The relaxation is cut, not converged: the point is
-the cost per step and the memory; the number of steps a converged run needs is
-``bench_scaling.py``'s (~N^0.56 per relaxation).
+an upper bound for a packing of the same N.
 """
 
 from __future__ import annotations
