@@ -955,8 +955,10 @@ def _coarse_relax(engine, grid, dyn: Dynamics, protocol: LoadProtocol) -> dict:
     below ``force_tol``. Each cycle's change includes its correction, so the estimate follows
     the two-level iteration's own geometric convergence. The cycles also stop when they stall: the
     latest change above half the one four cycles back (at high contrast the Voigt operator's
-    corrections stop helping, measured at 1000:1, and the damped dynamics carries on alone). The
-    deck's own criterion then decides convergence, from fresh windows. Returns what it did.
+    corrections stop helping, measured at 1000:1, and the damped dynamics carries on alone), and
+    at once when the first correction changes the stress by less than ``tol``: nothing long-wave
+    to correct (a single-phase packing: the calibration's; damped dynamics settles it in ~100 steps).
+    The deck's own criterion then decides convergence, from fresh windows. Returns what it did.
     """
     from . import coarse
 
@@ -978,6 +980,9 @@ def _coarse_relax(engine, grid, dyn: Dynamics, protocol: LoadProtocol) -> dict:
         fix = coarse.correct(engine, grid, stress, dyn.gamma_t, dyn.gamma_r)
         state["corrections"] += 1
         state["alpha"] = fix.alpha
+        if state["corrections"] == 1 and fix.stress_change < protocol.tol:  # no long waves (uniform sample)
+            state["handover"] = "nothing to correct"
+            break
         history.append(stress())
         if len(history) < 2:
             continue
