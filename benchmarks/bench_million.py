@@ -89,7 +89,6 @@ def main(argv: list[str] | None = None) -> int:
     from toolkit.errors import ConvergenceError
     from toolkit.loading import LoadProtocol, relax_case, setup_engine, write_run_folder
     from toolkit.packing import tag_packing
-    from toolkit.parallel import say
 
     comm = mpi_comm()
     case = load_case(CASE)
@@ -141,26 +140,39 @@ def main(argv: list[str] | None = None) -> int:
         seconds["relaxation (cut)"] = time.perf_counter() - t0
     memory["relaxation"] = peak_mib(comm)
     rate = tagged.n * steps / seconds["relaxation (cut)"]
-    out = {
-        "n_disks": tagged.n,
-        "n_bonds": tagged.n_bonds,
-        "ranks": comm.Get_size(),
-        "removed": {"void": report.removed_void, "disconnected": report.removed_disconnected},
-        "seconds": seconds,
-        "relaxation_steps": steps,
-        "relaxation_cut": cut,
-        "atom_steps_per_second": rate,
-        "timestep": dyn.timestep,
-        "peak_memory_mib_per_rank": memory,
-    }
-    say(json.dumps(out, indent=2))
-    if args.json and comm.Get_rank() == 0:
-        args.json.write_text(json.dumps(out, indent=2))
+    publish(
+        tagged,
+        comm,
+        report,
+        args,
+        seconds=seconds,
+        relaxation_steps=steps,
+        relaxation_cut=cut,
+        atom_steps_per_second=rate,
+        timestep=dyn.timestep,
+        peak_memory_mib_per_rank=memory,
+    )
     if comm.Get_rank() == 0:
         import shutil
 
         shutil.rmtree(folder, ignore_errors=True)
     return 0
+
+
+def publish(tagged, comm, report, args, **figures) -> None:
+    """Print the figures as JSON on rank 0 (and write them to ``--json``)."""
+    from toolkit.parallel import say
+
+    out = {
+        "n_disks": tagged.n,
+        "n_bonds": tagged.n_bonds,
+        "ranks": comm.Get_size(),
+        "removed": {"void": report.removed_void, "disconnected": report.removed_disconnected},
+        **figures,
+    }
+    say(json.dumps(out, indent=2))
+    if args.json and comm.Get_rank() == 0:
+        args.json.write_text(json.dumps(out, indent=2))
 
 
 def full_loading(tagged, coefficients, case, comm, seconds, memory, report, args) -> int:
@@ -179,23 +191,20 @@ def full_loading(tagged, coefficients, case, comm, seconds, memory, report, args
     seconds["loading (6 relaxations, converged)"] = time.perf_counter() - t0
     memory["loading"] = peak_mib(comm)
     steps = [r.steps for r in dem.runs]
-    out = {
-        "n_disks": tagged.n,
-        "n_bonds": tagged.n_bonds,
-        "ranks": comm.Get_size(),
-        "removed": {"void": report.removed_void, "disconnected": report.removed_disconnected},
-        "seconds": seconds,
-        "seconds_per_relaxation": [r.seconds for r in dem.runs],
-        "load_steps": steps,
-        "stress_error_estimates": [r.stress_error for r in dem.runs],
-        "atom_steps_per_second": tagged.n * sum(steps) / sum(r.seconds for r in dem.runs),
-        "C_GPa": (np.asarray(dem.C_sym) / 1e9).round(4).tolist(),
-        "protocol": dem.meta["protocol"],
-        "peak_memory_mib_per_rank": memory,
-    }
-    say(json.dumps(out, indent=2))
-    if args.json and comm.Get_rank() == 0:
-        args.json.write_text(json.dumps(out, indent=2))
+    publish(
+        tagged,
+        comm,
+        report,
+        args,
+        seconds=seconds,
+        seconds_per_relaxation=[r.seconds for r in dem.runs],
+        load_steps=steps,
+        stress_error_estimates=[r.stress_error for r in dem.runs],
+        atom_steps_per_second=tagged.n * sum(steps) / sum(r.seconds for r in dem.runs),
+        C_GPa=(np.asarray(dem.C_sym) / 1e9).round(4).tolist(),
+        protocol=dem.meta["protocol"],
+        peak_memory_mib_per_rank=memory,
+    )
     return 0
 
 
