@@ -7,8 +7,9 @@ the non-affine field of a heterogeneous sample, whose longest waves span the cel
 steps (measured: N^0.57, 17,000 steps per relaxation projected at 1M disks). A two-level
 iteration removes that growth: every ``cycle`` steps of the damped dynamics (the smoother, which
 settles the short waves), the long waves are corrected at once on a coarse grid whose spacing is a
-few disk diameters. Measured on the oil-shale packing (2 ranks, exx, tol 3e-4): 16k disks 1440 ->
-~350 steps, 64k 2960 -> ~450 steps: the steps no longer grow with N.
+few disk diameters. Measured on the oil-shale packing (2 ranks, six relaxations, tol 3e-4):
+16k disks 1440-2160 -> 460-610 steps per relaxation, 64k 2880-4080 -> 510-660: the steps no
+longer grow with N (README, "Relaxation cost").
 
 Method
 ------
@@ -24,7 +25,7 @@ Method
   through the bonds themselves; no phase moduli are needed. Assembled identically on every rank
   from one reduction of 6 numbers per element, factorised once (sparse LU, one node pinned: the
   periodic problem is defined up to a translation) and used by every relaxation of a run.
-- **Correction.** The elastic residual (forces and torques at zero velocity, one ``run 0``) is
+- **Correction.** The elastic residual (forces and torques plus the damping force, one ``run 0``) is
   restricted to the nodes (P^T r, one reduction of 2 numbers per node), the coarse problem solved,
   and the prolonged step d = P U taken with the exact line-search length
   alpha = r.d / (d.(r - r(d))) of the linear response (a second ``run 0``): the step lowers the
