@@ -128,3 +128,25 @@ def test_coarse_correction_gives_the_plain_relaxations_tensor(contrast):
     assert np.abs(coarse.C - tight.C).max() < base.tol * scale
     assert np.abs(plain.C - tight.C).max() < 2 * base.tol * scale
     assert all(r.residual_force < base.force_tol for r in coarse.runs)
+
+
+@pytest.mark.parametrize(
+    ("vectors", "k"),
+    [
+        (np.array([[0.05, 0.0]]), np.array([[1.0, 0.5]])),  # one bond: one element of rank 2, pores elsewhere
+        (np.array([[0.05, 0.0], [0.0, 0.05]]), np.array([[1.0, 0.0], [1.0, 0.0]])),  # central forces only
+        (np.zeros((0, 2)), np.zeros((0, 2))),  # no bond at all
+    ],
+)
+def test_the_operator_is_never_singular_beyond_the_translations(vectors, k):
+    """Elements with too few bonds (or none) are singular; the floored operator has exactly the two
+    translations as zero modes, and the pinned one is positive definite (Cholesky succeeds) on any
+    BLAS, so the sparse LU cannot meet a zero pivot. Solves are finite."""
+    midpoints = np.full((len(vectors), 2), 0.1)
+    grid = coarse_grid((0.0, 1.0, 0.0, 0.8), midpoints, vectors, k, diameter=0.2, spacing=1.0)
+    K = grid.stiffness.toarray()
+    eig = np.linalg.eigvalsh(K)
+    assert np.sum(eig < 1e-12 * eig.max()) == 2
+    np.linalg.cholesky(K[2:, 2:])  # raises LinAlgError unless positive definite
+    u = grid.solve(np.random.default_rng(0).normal(size=(grid.nodes, 2)))
+    assert np.all(np.isfinite(u)) and np.all(u[0] == 0.0)

@@ -22,7 +22,9 @@ Method
   element: the affine (Voigt) stiffness of the bonds whose midpoints lie in it,
   C = (1 / A_e) sum L^2 (Kr a a^T + Ks b b^T), a the normal and b the shear strain of a bond of
   direction n (Voigt, engineering shear). Phases, pores (empty elements) and contrasts enter
-  through the bonds themselves; no phase moduli are needed. Assembled identically on every rank
+  through the bonds themselves; no phase moduli are needed. Every element is floored at 1e-6 of
+  the mean element stiffness, so the operator is never singular beyond the translations (an
+  element with one bond, or none, is). Assembled identically on every rank
   from one reduction of 6 numbers per element, factorised once (sparse LU, one node pinned: the
   periodic problem is defined up to a translation) and used by every relaxation of a run.
 - **Correction.** The elastic residual (forces and torques plus the damping force, one ``run 0``) is
@@ -50,6 +52,9 @@ __all__ = ["CoarseGrid", "coarse_grid", "Correction", "correct"]
 #: Gauss points of the 2 x 2 rule on [0, 1]
 _GAUSS = 0.5 + 0.5 * np.array([-1.0, 1.0]) / np.sqrt(3.0)
 
+#: floor of every element's stiffness, relative to the mean element stiffness (see coarse_grid)
+FLOOR = 1e-6
+
 
 def _allreduce(values: np.ndarray, comm) -> np.ndarray:
     if comm is None or comm.Get_size() == 1:
@@ -73,8 +78,9 @@ class CoarseGrid:
         Affine (Voigt) stiffness of the bonds of every element e = ix * ny + iy, Pa per unit
         thickness (Voigt xx, yy, xy, engineering shear).
     stiffness : scipy.sparse matrix
-        The coarse operator, (2 nx ny, 2 nx ny), N/m per unit thickness; dof 2a, 2a+1 are the
-        x, y displacements of node a = ix * ny + iy.
+        The coarse operator (elements floored at ``FLOOR`` of the mean stiffness), (2 nx ny,
+        2 nx ny), N/m per unit thickness; dof 2a, 2a+1 are the x, y displacements of node
+        a = ix * ny + iy. Its only zero modes are the two translations.
     """
 
     nx: int
@@ -183,6 +189,20 @@ def coarse_grid(
     cmat = np.empty((nx * ny, 3, 3))
     for col, (i, j) in enumerate(upper):
         cmat[:, i, j] = cmat[:, j, i] = c[:, col]
+    # Every element's stiffness is floored at FLOOR x the mean element stiffness (isotropic). An
+    # element with too few bonds (one bond direction, or Ks = 0 on a line) or none (a pore) is
+    # singular, and so would be the whole operator beyond its two translations; whether a sparse LU
+    # then meets an exactly zero pivot depends on round-off (it did for one single-bond grid with
+    # numpy 2.4.6 / scipy 1.17.1 on one machine, not on another). With every element positive
+    # definite, the periodic Q1 operator (2 x 2 Gauss points: full integration, no hourglass modes)
+    # has only the two translations as zero modes, which the pinned node removes: the factorised
+    # operator is symmetric positive definite. The floor only sets how pores and mechanisms follow
+    # their neighbours (harmonically, 1e-6 of the mean stiffness: far below any phase contrast the
+    # method handles); the exact line search makes any coarse step a descent step.
+    scale = float(np.mean(cmat[:, 0, 0] + cmat[:, 1, 1] + cmat[:, 2, 2])) / 3.0 if nx * ny else 0.0
+    if not (np.isfinite(scale) and scale > 0.0):
+        scale = 1.0  # no bonds at all: the operator is the floor alone (its right-hand sides are zero)
+    floored = cmat + FLOOR * scale * np.eye(3)
     ke = np.zeros((nx * ny, 8, 8))
     for gx in _GAUSS:
         for gy in _GAUSS:
@@ -191,7 +211,7 @@ def coarse_grid(
             bm = np.zeros((3, 8))
             bm[0, 0::2], bm[1, 1::2] = dx, dy
             bm[2, 0::2], bm[2, 1::2] = dy, dx
-            ke += np.einsum("ki,ekl,lj->eij", bm, cmat, bm) * (hx * hy / 4)
+            ke += np.einsum("ki,ekl,lj->eij", bm, floored, bm) * (hx * hy / 4)
     ix, iy = np.divmod(np.arange(nx * ny), ny)
     jx, jy = (ix + 1) % nx, (iy + 1) % ny
     nodes = np.stack([ix * ny + iy, jx * ny + iy, ix * ny + jy, jx * ny + jy], 1)
@@ -200,11 +220,6 @@ def coarse_grid(
     stiff = sp.coo_matrix(
         (ke.ravel(), (np.repeat(dofs, 8, axis=1).ravel(), np.tile(dofs, (1, 8)).ravel())), shape=(size, size)
     ).tocsc()
-    # nodes that only touch empty elements (pores) carry no force: decouple them
-    diag = stiff.diagonal()
-    loose = diag <= 1e-12 * max(float(diag.max(initial=0.0)), 1e-300)
-    if loose.any():
-        stiff = stiff + sp.diags(np.where(loose, max(float(diag.mean()), 1e-300), 0.0)).tocsc()
     lu = spla.splu(stiff[2:, 2:].tocsc())
     return CoarseGrid(nx, ny, (xlo, xhi, ylo, yhi), cmat, stiff, lu)
 
