@@ -14,6 +14,37 @@ REPO = Path(__file__).resolve().parents[1]
 EXAMPLES = REPO / "examples"
 BIN = Path(sys.executable).parent
 
+#: a small seeded case on the method's Fig. 2 image (4 x 4 pixels, two phases, 600 disks)
+FIG2_CASE = """\
+name = "resume"
+
+[sample]
+size = [0.004, 0.004]
+
+[image]
+path = "fig2.txt"
+
+[packing]
+particles = 600
+seed = 3
+
+[phases.matrix]
+mineral = "illite"
+value = 0
+
+[phases.grain]
+mineral = "quartz"
+value = 1
+"""
+
+
+def make_fig2_case(folder: Path, text: str = FIG2_CASE) -> Path:
+    """Write ``folder/case.toml`` (``text``) beside a copy of the Fig. 2 image; return its path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "fig2.txt").write_text((EXAMPLES / "fig2" / "fig2.txt").read_text())
+    (folder / "case.toml").write_text(text)
+    return folder / "case.toml"
+
 
 def mpirun_path() -> str | None:
     """The mpirun of the environment's mpich wheel (beside the interpreter), else one on PATH."""

@@ -21,6 +21,8 @@ from types import SimpleNamespace
 import h5py
 import numpy as np
 import pytest
+from conftest import FIG2_CASE as CASE
+from conftest import make_fig2_case as make_case
 
 from toolkit import checkpoint as ckpt
 from toolkit.case import load_case
@@ -28,28 +30,6 @@ from toolkit.case import load_case
 pytestmark = pytest.mark.lammps
 
 REPO = Path(__file__).resolve().parents[1]
-IMAGE = REPO / "examples" / "fig2" / "fig2.txt"
-CASE = """\
-name = "resume"
-
-[sample]
-size = [0.004, 0.004]
-
-[image]
-path = "fig2.txt"
-
-[packing]
-particles = 600
-seed = 3
-
-[phases.matrix]
-mineral = "illite"
-value = 0
-
-[phases.grain]
-mineral = "quartz"
-value = 1
-"""
 
 
 def rel(a, b) -> float:
@@ -65,13 +45,6 @@ def errors(err: str) -> str:
     lines = [line for line in err.splitlines() if line.startswith("rve-toolkit")]
     assert len(lines) == 1, err
     return lines[0]
-
-
-def make_case(folder: Path, text: str = CASE) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "fig2.txt").write_text(IMAGE.read_text())
-    (folder / "case.toml").write_text(text)
-    return folder / "case.toml"
 
 
 @pytest.fixture(scope="module")
@@ -258,7 +231,8 @@ sys.exit(main(["run", sys.argv[3], "--out", sys.argv[4]]))
 
 @pytest.mark.parametrize(
     ("target", "stall_at", "stages_left"),
-    [("results.h5", 4, 2), ("results.json", 1, 8)],
+    # the 3rd checkpoint write stalls: the whole one before it holds the packing and the calibration
+    [("results.h5", 3, 2), ("results.json", 1, 8)],
     ids=["checkpoint-write", "results-json-write"],
 )
 def test_killed_process_leaves_only_whole_files(cache, reference, tmp_path, target, stall_at, stages_left):

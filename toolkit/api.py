@@ -121,6 +121,10 @@ def pack_case(case: Case, *, particles: int | None = None, seed: int | None = No
     return PackResult(bonded, tagged, report, pmap, time.perf_counter() - t0)
 
 
+#: what ``pack`` writes in its output folder
+PACK_OUTPUTS = ("packing.h5", "packing.data", "packing.png")
+
+
 def write_pack_outputs(result: PackResult, out_dir: Path, comm=None) -> dict[str, Path]:
     """packing.h5, packing.data and packing.png in ``out_dir``.
 
@@ -133,7 +137,7 @@ def write_pack_outputs(result: PackResult, out_dir: Path, comm=None) -> dict[str
 
     root_only(lambda: out_dir.mkdir(parents=True, exist_ok=True), comm)
     final = result.tagged if result.tagged is not None else result.bonded
-    paths = {"h5": out_dir / "packing.h5", "data": out_dir / "packing.data", "png": out_dir / "packing.png"}
+    paths = dict(zip(("h5", "data", "png"), (out_dir / name for name in PACK_OUTPUTS), strict=True))
     save_packing(paths["h5"], final, comm)
     write_data(paths["data"], final, comm=comm)
     render_packing(final, paths["png"], phase_map=result.phase_map, bonds=final.n <= 2000, comm=comm)
@@ -241,9 +245,22 @@ def load_packing_tensor(packing, coefficients, *, out=None, protocol=None, plane
     before LAMMPS starts, so bad input fails fast. ``out`` keeps the run folder (deck, data file,
     system file, run_lmp.sh); ``protocol`` is a :class:`~toolkit.loading.LoadProtocol`.
     """
-    from .coefficients import Coefficients, load_coefficients
     from .loading import effective_tensor
+
+    packing, coefficients, comm = read_load_inputs(packing, coefficients, comm=comm)
+    return effective_tensor(packing, coefficients, protocol=protocol, out=out, comm=comm, plane=plane)
+
+
+def read_load_inputs(packing, coefficients, *, comm=None):
+    """The inputs of :func:`load_packing_tensor`, read and checked against each other.
+
+    Returns ``(packing, coefficients, comm)``: each rank holds its own block of a stored packing
+    under MPI (``comm`` is then the world, unless given). Raises an InputError naming the file when
+    either cannot be read or the coefficients miss one of the packing's phases; collective.
+    """
+    from .coefficients import Coefficients, load_coefficients
     from .packing_store import Packing, load_packing
+    from .parallel import root_only
 
     if not isinstance(packing, Packing):  # each rank reads only its own block under MPI
         from .engine import mpi_comm
@@ -252,5 +269,7 @@ def load_packing_tensor(packing, coefficients, *, out=None, protocol=None, plane
         comm = comm if comm is not None else (mpi_comm() if under_mpi() else None)
         packing = load_packing(packing, comm)
     if not isinstance(coefficients, Coefficients):
-        coefficients = load_coefficients(coefficients)
-    return effective_tensor(packing, coefficients, protocol=protocol, out=out, comm=comm, plane=plane)
+        path = coefficients
+        coefficients = root_only(lambda: load_coefficients(path), comm)
+    coefficients.for_packing(packing.phase_names)  # every phase has coefficients (same on all ranks)
+    return packing, coefficients, comm

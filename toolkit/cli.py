@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import shlex
 import sys
 import warnings
 from collections.abc import Sequence
@@ -21,6 +22,27 @@ from .parallel import is_root, say
 __all__ = ["main", "build_parser"]
 
 log = logging.getLogger(__name__)
+
+
+def _case_inputs(case) -> list[Path]:
+    """The files a case reads: never written over by any command."""
+    inputs = [case.path] if case.path is not None else []
+    if case.image is not None:
+        inputs.append(case.image.path)
+    return inputs
+
+
+def _destination(args, folder: Path, names, *, inputs=(), hint: str = "", comm=None) -> list[Path]:
+    """Check where a command writes before it computes (rank 0 checks, every rank gets the verdict)."""
+    from .destinations import check_destination
+    from .parallel import root_only
+
+    option = "--out" if getattr(args, "out", None) else "the case's output folder"
+    overwrite = bool(getattr(args, "overwrite", False))
+    def check() -> list[Path]:
+        return check_destination(folder, names, overwrite=overwrite, inputs=inputs, option=option, hint=hint)
+
+    return root_only(check, comm)
 
 
 # -- commands ------------------------------------------------------------------------------------
@@ -68,9 +90,9 @@ def cmd_inspect(args) -> int:
     from .case import load_case
 
     case = load_case(args.case)
-    pmap = case_phase_map(case)
     out_dir = Path(args.out) if args.out else case.output_dir
-    preview = out_dir / "phases.png"
+    (preview,) = _destination(args, out_dir, ["phases.png"], inputs=_case_inputs(case))
+    pmap = case_phase_map(case)
     if is_root():
         out_dir.mkdir(parents=True, exist_ok=True)
         images.render_preview(pmap, preview)
@@ -105,17 +127,18 @@ def cmd_image2text(args) -> int:
 
 
 def cmd_pack(args) -> int:
-    from .api import pack_case, write_pack_outputs
+    from .api import PACK_OUTPUTS, pack_case, write_pack_outputs
     from .case import load_case
     from .engine import mpi_comm
     from .parallel import under_mpi
 
     case = load_case(args.case)
     n = case.packing_spec(particles=args.particles, seed=args.seed).n
-    say(f"packing {case.name}: {n} disks ...", file=sys.stderr)  # progress: stdout stays data
     comm = mpi_comm() if under_mpi() else None
-    result = pack_case(case, particles=args.particles, seed=args.seed, comm=comm)
     out_dir = Path(args.out) if args.out else case.output_dir
+    _destination(args, out_dir, PACK_OUTPUTS, inputs=_case_inputs(case), comm=comm)
+    say(f"packing {case.name}: {n} disks ...", file=sys.stderr)  # progress: stdout stays data
+    result = pack_case(case, particles=args.particles, seed=args.seed, comm=comm)
     paths = write_pack_outputs(result, out_dir, comm)  # collective: rank 0 writes
     summary = result.summary()
     if args.json:
@@ -154,9 +177,10 @@ def cmd_calibrate(args) -> int:
     from .case import load_case
 
     case = load_case(args.case)
+    out_dir = Path(args.out) if args.out else case.output_dir
+    _destination(args, out_dir, ["coefficients.toml"], inputs=_case_inputs(case))
     say(f"calibrating {case.name} ...", file=sys.stderr)
     cal = calibrate_case(case, particles=args.particles, plane=args.plane)
-    out_dir = Path(args.out) if args.out else case.output_dir
     if is_root():
         out_dir.mkdir(parents=True, exist_ok=True)
         with atomic_open(out_dir / "coefficients.toml") as fh:
@@ -198,7 +222,7 @@ def cmd_run(args) -> int:
     from .errors import ConvergenceError
     from .parallel import root_only
     from .report import summary_table
-    from .run import next_run_dir, run_case, write_outputs
+    from .run import RUN_OUTPUTS, next_run_dir, run_case, write_outputs
 
     case = load_case(args.case)
     comm = mpi_comm()
@@ -212,20 +236,22 @@ def cmd_run(args) -> int:
             out_dir = root_only(lambda: latest_run_dir(case.output_dir), comm)
     elif args.out:
         out_dir = Path(args.out)
-        previous = [n for n in ("results.json", CHECKPOINT_FILE) if (out_dir / n).exists()]
+        previous = root_only(
+            lambda: [n for n in ("results.json", CHECKPOINT_FILE) if (out_dir / n).exists()], comm
+        )
         if previous and not args.overwrite:
             raise InputError(
-                f"{out_dir}: holds a previous run ({previous[0]}); use --resume {out_dir}, another --out, "
-                f"or --overwrite"
+                f"{out_dir}: holds a previous run ({previous[0]}); use --resume {shlex.quote(str(out_dir))}, "
+                f"another --out, or --overwrite"
             )
-        if previous and is_root():  # no stale results beside the new run's checkpoint
-            for name in ("results.json", "report.md"):
-                (out_dir / name).unlink(missing_ok=True)
     else:
         out_dir = next_run_dir(case.output_dir) if is_root() else None
         out_dir = Path(comm.bcast(str(out_dir) if out_dir else None, root=0))
+    # where the run writes, checked before it computes: the previous run in --out stays whole until
+    # the new run's first stage is done (run_case replaces it then)
+    _destination(args, out_dir, [] if resume else RUN_OUTPUTS, inputs=_case_inputs(case), comm=comm)
     store = out_dir / CHECKPOINT_FILE
-    again = f"rve-toolkit run {args.case} --resume {out_dir}"
+    again = shlex.join(["rve-toolkit", "run", str(args.case), "--resume", str(out_dir)])
 
     def report_interrupt() -> None:
         if is_root():
@@ -254,6 +280,7 @@ def cmd_run(args) -> int:
             comm=comm,
             run_dir=out_dir,
             resume=resume,
+            overwrite=bool(args.overwrite),
         )
         write_outputs(result, out_dir, comm)  # collective: rank 0 writes, the packing streams by blocks
     except KeyboardInterrupt:
@@ -289,15 +316,19 @@ def cmd_fullfield(args) -> int:
 
 
 def cmd_load(args) -> int:
-    from .api import load_packing_tensor
+    from .api import load_packing_tensor, read_load_inputs
     from .atomic import atomic_open
-    from .loading import LoadProtocol
+    from .loading import RUN_FOLDER_FILES, LoadProtocol
 
     protocol = LoadProtocol(strain=args.strain, tol=args.tol, force_tol=args.force_tol, coarse=args.coarse)
     out_dir = Path(args.out) if args.out else None
+    inputs = [Path(args.packing), Path(args.coefficients)]
+    if out_dir is not None:
+        _destination(args, out_dir, [*RUN_FOLDER_FILES, "results.json"], inputs=inputs)
+    packing, coefficients, comm = read_load_inputs(args.packing, args.coefficients)
     say(f"loading {args.packing}: load cases exx, eyy, gxy at +e and -e ...", file=sys.stderr)
     tensor = load_packing_tensor(
-        args.packing, args.coefficients, out=out_dir, protocol=protocol, plane=args.plane
+        packing, coefficients, out=out_dir, protocol=protocol, plane=args.plane, comm=comm
     )
     d = tensor.to_dict()
     if is_root() and out_dir is not None:
@@ -347,8 +378,10 @@ def cmd_study(args) -> int:
     seeds = study.parse_seeds(args.seeds)
     case = load_case(args.case)
     out_dir = Path(args.out) if args.out else None
-    if out_dir is not None and (out_dir / "study.json").exists() and not args.overwrite:
-        raise InputError(f"{out_dir}: holds a previous study; use another --out, or --overwrite")
+    if out_dir is not None:
+        _destination(args, out_dir, study.STUDY_OUTPUTS, inputs=_case_inputs(case))
+    elif case.output_dir is not None:
+        _destination(args, case.output_dir, [])  # a new study-NNN folder is made there
     result = study.run_study(case, particles=particles, seeds=seeds, tolerances=tolerances, comm=mpi_comm())
     paths = study.write_study(result, out_dir, overwrite=args.overwrite) if is_root() else {}
     d = result.to_dict()
@@ -431,8 +464,24 @@ def format_fullfield(title: str, d: dict) -> str:
 # -- parser --------------------------------------------------------------------------------------
 
 
+class UsageError(InputError):
+    """A command line argparse refused (unknown option, a value of the wrong type)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: "rve-toolkit run: error: argument --particles: ...", exit 2.
+
+    argparse's own ``error`` prints the usage first (two or more lines) and exits; this raises, so
+    :func:`main` reports it like every other bad input (``rve-toolkit run --help`` shows the usage).
+    Subparsers are made of the same class.
+    """
+
+    def error(self, message: str):
+        raise UsageError(f"{message} (see {self.prog} --help)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="rve-toolkit",
         description="Effective elastic properties of rock from phase images: bonded-disk DEM vs PSCM vs FFT.",
     )
@@ -452,6 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("inspect", help="read a case's phase image: size, pixel size, fractions, preview PNG")
     p.add_argument("case", help="case file (TOML)")
     p.add_argument("--out", help="folder for the preview (default: the case's output folder)")
+    p.add_argument("--overwrite", action="store_true", help="replace a previous phases.png")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_inspect)
 
@@ -460,6 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--particles", type=int, help="number of disks (default: [packing] particles or 16000)")
     p.add_argument("--seed", type=int, help="seed (default: [packing] seed or 1)")
     p.add_argument("--out", help="output folder (default: the case's output folder)")
+    p.add_argument("--overwrite", action="store_true", help="replace a previous packing in the folder")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_pack)
 
@@ -470,6 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--plane", choices=("strain", "stress"), help="plane interpretation (default: the case's)")
     p.add_argument("--out", help="folder for coefficients.toml (default: the case's output folder)")
+    p.add_argument("--overwrite", action="store_true", help="replace a previous coefficients.toml")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_calibrate)
 
@@ -505,6 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("packing", help="packing file (HDF5, from rve-toolkit pack)")
     p.add_argument("--coefficients", required=True, help="COEFFS.toml: [coefficients.PHASE] Kr, Ks, Kb")
     p.add_argument("--out", help="keep the run folder here (decks, data file, results.json)")
+    p.add_argument("--overwrite", action="store_true", help="replace a previous run folder in --out")
     p.add_argument("--plane", choices=("strain", "stress"), default="strain", help="3D reading")
     p.add_argument("--strain", type=float, default=1e-4, help="strain amplitude (default 1e-4)")
     p.add_argument("--tol", type=float, default=3e-4, help="stress error tolerance (default 3e-4)")
@@ -548,7 +601,12 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        if is_root():
+            print(f"rve-toolkit: error: {exc}", file=sys.stderr)
+        return 2
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s"
     )

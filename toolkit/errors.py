@@ -10,6 +10,7 @@ __all__ = [
     "InputError",
     "CaseError",
     "ImageError",
+    "OutputError",
     "EngineError",
     "ConvergenceError",
 ]
@@ -29,6 +30,11 @@ class CaseError(InputError):
 
 class ImageError(InputError):
     """A phase image cannot be read or does not match its legend."""
+
+
+class OutputError(InputError):
+    """An output cannot be written where asked: not a folder, not writable, an existing output
+    without ``--overwrite``, or an input of the command. Raised before anything is computed."""
 
 
 class EngineError(ToolkitError):

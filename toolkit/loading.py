@@ -734,6 +734,19 @@ def _agree(error: BaseException | None, comm, what: str) -> None:
         raise InputError(f"rank 0 failed to {what}: {message}")
 
 
+#: the files :func:`write_run_folder` writes (what ``load --out`` refuses to replace without --overwrite)
+RUN_FOLDER_FILES = (
+    "system.lmp",
+    "load.lmp",
+    "relax.lmp",
+    "relax_stage.lmp",
+    "relax_start.lmp",
+    "relax_finish.lmp",
+    "packing.data",
+    "run_lmp.sh",
+)
+
+
 def write_run_folder(
     folder: str | os.PathLike,
     packing: Packing,
@@ -756,13 +769,14 @@ def write_run_folder(
     root = comm is None or comm.Get_rank() == 0
     folder = Path(folder)
     error = None
+    # the settings first: a bad input (coefficients missing a phase) leaves no folder behind
+    settings, dyn = system_settings(packing, coefficients, protocol, comm=comm)
     if root:
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except Exception as exc:  # noqa: BLE001 - every rank must hear of it
             error = exc
     _agree(error, comm, "create the run folder")
-    settings, dyn = system_settings(packing, coefficients, protocol, comm=comm)
     write_data(folder / "packing.data", packing, comm=comm)
     if root:
         try:

@@ -191,6 +191,25 @@ def _tensor_diff(C: np.ndarray, ref: np.ndarray) -> dict:
     }
 
 
+#: what a run writes in its folder (results.h5 is also the checkpoint; lammps/ the decks that ran)
+RUN_OUTPUTS = ("results.json", "results.h5", "report.md", "packing.png", "lammps")
+
+
+def _clear_previous_run(run_dir: Path) -> None:
+    """Remove a replaced run's outputs (``--overwrite``) other than its checkpoint, which the new
+    checkpoint replaces atomically: nothing stale stays beside the new run."""
+    import shutil
+
+    for name in RUN_OUTPUTS:
+        path = run_dir / name
+        if name == "results.h5":
+            continue
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        elif path.exists() or path.is_symlink():
+            path.unlink()
+
+
 def next_run_dir(base: Path) -> Path:
     """``base/run-001``, ``run-002``, ...: the first that does not exist (never overwrite a run)."""
     for i in range(1, 10000):
@@ -212,6 +231,7 @@ def run_case(
     comm=None,
     run_dir: Path | None = None,
     resume: bool = False,
+    overwrite: bool = False,
 ) -> RunResult:
     """Run every stage of the method on ``case`` (all MPI ranks call it; rank 0 reports progress).
 
@@ -237,6 +257,10 @@ def run_case(
         and protocol must match (else a one-line InputError, nothing written); completed stages are
         read back, not rerun, and the result equals that of an uninterrupted run (relaxations to
         round-off: each starts from the exactly restored reference).
+    overwrite : bool
+        ``run_dir`` may hold a previous run: it stays whole until this run's first stage (the
+        packing) is done; then its outputs are removed and the new checkpoint replaces its own.
+        Without it, a ``run_dir`` holding a previous run's outputs is refused before any work.
 
     Raises
     ------
@@ -245,13 +269,10 @@ def run_case(
         and quotes the failing deck line. Completed stages stay in the checkpoint.
     """
     from . import checkpoint as ckpt
-    from .api import calibrate_case, case_phase_map
+    from .api import case_phase_map
     from .calibration import cache_dir
     from .engine import mpi_comm
-    from .loading import LoadProtocol, effective_tensor
-    from .packing import make_packing, tag_packing
-    from .packing_store import load_packing, save_packing
-    from .stress import CASES
+    from .loading import LoadProtocol
 
     comm = comm if comm is not None else mpi_comm()
     if case.image is None:
@@ -269,9 +290,6 @@ def run_case(
     t0 = time.perf_counter()
     pmap = case_phase_map(case)
     timing["image"] = time.perf_counter() - t0
-    _progress(
-        f"[image]       {pmap.shape[1]} x {pmap.shape[0]} pixels, {len(pmap.names)} phases  {_elapsed(t_all)}"
-    )
 
     # -- the checkpoint: read (resume) or start; rank 0 reads and writes, every rank gets the state
     ckpt_path = run_dir / ckpt.CHECKPOINT_FILE if run_dir is not None else None
@@ -283,6 +301,15 @@ def run_case(
     ident = ckpt.identity(case, pmap, spec, protocol, ranks=comm.Get_size())
     if previous is not None:
         ckpt.verify(previous.identity, ident, ckpt_path)  # same data on every rank: all raise or none
+    if run_dir is not None and not resume and not overwrite:
+        from .destinations import check_destination
+
+        root_only(lambda: check_destination(run_dir, RUN_OUTPUTS, option="run_dir"), comm)
+    # every input is valid: from here on, progress lines (a bad input is one line, with none before)
+    _progress(
+        f"[image]       {pmap.shape[1]} x {pmap.shape[0]} pixels, {len(pmap.names)} phases  {_elapsed(t_all)}"
+    )
+    if previous is not None:
         if previous.identity.get("ranks") != ident["ranks"]:
             log.info("resuming a %s-rank run on %s ranks", previous.identity.get("ranks"), ident["ranks"])
         state = previous
@@ -293,20 +320,78 @@ def run_case(
         state = ckpt.RunState(identity=ident, case_text=case.text)
         reused = []
 
-    def save() -> None:
-        if ckpt_path is not None:
-            _save_checkpoint(ckpt_path, state, ckpt, comm)  # collective: the packing streams by blocks
+    # A new run's folder is made now (it reserves the run-NNN name) but written first when the
+    # packing is done: a run that fails before that leaves no folder behind (it was empty), and a
+    # previous run in it (--overwrite) stays whole until then.
+    first_save = [not resume]
 
+    def save() -> None:
+        if ckpt_path is None:
+            return
+        if first_save[0]:
+            if overwrite:
+                root_only(lambda: _clear_previous_run(run_dir), comm)
+            first_save[0] = False
+        _save_checkpoint(ckpt_path, state, ckpt, comm)  # collective: the packing streams by blocks
+
+    made_run_dir = False
     if run_dir is not None:
 
-        def start() -> None:
+        def start() -> bool:
+            made = not run_dir.exists()
             run_dir.mkdir(parents=True, exist_ok=True)
             if resume:
                 ckpt.remove_stale_temporaries(run_dir)
-            else:
-                _save_checkpoint(ckpt_path, state, ckpt)
+            return made
 
-        root_only(start, comm)
+        made_run_dir = root_only(start, comm)
+    try:
+        return _run_stages(
+            case=case,
+            cache=cache,
+            comm=comm,
+            protocol=protocol,
+            deck_dir=deck_dir,
+            fullfield=fullfield,
+            pmap=pmap,
+            spec=spec,
+            state=state,
+            reused=reused,
+            previous=previous,
+            save=save,
+            timing=timing,
+            t_all=t_all,
+        )
+    except BaseException:
+        if made_run_dir and first_save[0] and comm.Get_rank() == 0:
+            with contextlib.suppress(OSError):
+                run_dir.rmdir()  # only while empty: nothing written is removed
+        raise
+
+
+def _run_stages(
+    *,
+    case,
+    cache,
+    comm,
+    protocol,
+    deck_dir,
+    fullfield,
+    pmap,
+    spec,
+    state,
+    reused,
+    previous,
+    save,
+    timing,
+    t_all,
+) -> RunResult:
+    """The costly stages of :func:`run_case` (packing, tagging, calibration, loading, PSCM, FFT)."""
+    from .api import calibrate_case
+    from .loading import effective_tensor
+    from .packing import make_packing, tag_packing
+    from .packing_store import load_packing, save_packing
+    from .stress import CASES
 
     t0 = time.perf_counter()
     path = packing_cache_path(spec, cache)

@@ -519,6 +519,10 @@ def next_study_dir(base: Path) -> Path:
     raise InputError(f"{base}: 9999 studies already; clean it up")
 
 
+#: what a study writes in its folder
+STUDY_OUTPUTS = ("study.json", "study.csv", "study_runs.csv", "study.png")
+
+
 def write_study(
     result: StudyResult, out_dir: Path | None = None, *, overwrite: bool = False
 ) -> dict[str, Path]:
@@ -530,7 +534,7 @@ def write_study(
     out_dir : path, optional
         Folder to write; default a new ``study-NNN`` in the case's output folder.
     overwrite : bool
-        Replace a previous study in ``out_dir`` (else InputError when it holds ``study.json``).
+        Replace a previous study in ``out_dir`` (else OutputError when it holds any of its files).
 
     Returns
     -------
@@ -550,9 +554,10 @@ def write_study(
             except FileExistsError:
                 continue
     else:
+        from .destinations import check_destination
+
         out_dir = Path(out_dir)
-        if (out_dir / "study.json").exists() and not overwrite:
-            raise InputError(f"{out_dir}: holds a previous study; use another --out, or --overwrite")
+        check_destination(out_dir, STUDY_OUTPUTS, overwrite=overwrite)
         out_dir.mkdir(parents=True, exist_ok=True)
     d = result.to_dict()
     paths = {name: out_dir / name for name in ("study.json", "study.csv", "study_runs.csv")}

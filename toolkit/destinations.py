@@ -1,0 +1,156 @@
+"""Where a command writes, checked before it computes anything.
+
+One rule for every command that writes files (``inspect``, ``image2text``, ``pack``, ``calibrate``,
+``load``, ``run``, ``study``):
+
+- the output folder is a folder (or can be made one) on a place that can be written;
+- an existing output is never replaced without ``--overwrite``;
+- an input of the command is never written over, ``--overwrite`` or not (compared as files, so a
+  symlink or a hard link to the input counts as the input);
+- all of it is decided before the first costly stage, so a bad destination costs nothing and a
+  refused command leaves nothing behind.
+
+:func:`check_destination` is that check. :func:`created_folder` makes an output folder and removes
+it again (with the parents it made) if the command fails before writing anything into it, so a
+failed command leaves no empty folders.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterable, Iterator, Sequence
+from pathlib import Path
+
+from .errors import OutputError
+
+__all__ = ["check_destination", "check_file_destination", "created_folder", "same_file"]
+
+
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """True when ``a`` and ``b`` name the same file (symlinks and hard links followed)."""
+    try:
+        return os.path.samefile(a, b)
+    except (OSError, ValueError):
+        try:
+            return Path(a).resolve() == Path(b).resolve()
+        except (OSError, RuntimeError):
+            return False
+
+
+def _nearest_existing(folder: Path) -> Path:
+    """``folder`` or its nearest ancestor that exists (what a ``mkdir -p`` would write into)."""
+    here = folder if folder.is_absolute() else Path.cwd() / folder
+    while True:
+        try:
+            if here.exists() or here.is_symlink():
+                return here
+        except (OSError, RuntimeError):
+            return here
+        if here.parent == here:
+            return here
+        here = here.parent
+
+
+def _check_writable_folder(folder: Path, option: str) -> None:
+    where = f"{folder} ({option})" if option else str(folder)
+    try:
+        exists = folder.exists()
+    except (OSError, RuntimeError) as exc:  # a symlink loop, a name too long
+        raise OutputError(f"{where}: cannot use this output folder: {exc}") from None
+    if folder.is_symlink() and not exists:
+        raise OutputError(f"{where}: is a broken symbolic link, not a folder")
+    if exists and not folder.is_dir():
+        raise OutputError(f"{where}: is a file, not a folder")
+    base = _nearest_existing(folder)
+    if not base.is_dir():
+        raise OutputError(f"{where}: {base} is a file, so no folder can be made there")
+    try:  # the real test (os.access says yes to root on a read-only mount)
+        with tempfile.TemporaryFile(dir=base, prefix=".rve-toolkit-probe-"):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise OutputError(f"{where}: cannot write in {base}: {reason}") from None
+
+
+def check_destination(
+    folder: str | os.PathLike,
+    names: Iterable[str],
+    *,
+    overwrite: bool = False,
+    inputs: Sequence[str | os.PathLike] = (),
+    option: str = "--out",
+    hint: str = "",
+) -> list[Path]:
+    """Check that a command may write ``names`` in ``folder``; return their paths.
+
+    Parameters
+    ----------
+    folder : path-like
+        The output folder; it may not exist yet (it is made when the first output is written).
+    names : iterable of str
+        The files (or sub-folders) the command writes in ``folder``.
+    overwrite : bool
+        Existing outputs may be replaced (``--overwrite``).
+    inputs : sequence of path-like
+        The command's input files: never written over.
+    option : str
+        How the user named the folder (``--out``, or ``the case's output folder``), for the message.
+    hint : str
+        Extra advice for the refusal of an existing output (e.g. ``use --resume DIR``).
+
+    Raises
+    ------
+    OutputError
+        One line naming the path and what is wrong.
+    """
+    folder = Path(folder)
+    _check_writable_folder(folder, option)
+    paths = [folder / name for name in names]
+    for path in paths:
+        for source in inputs:
+            if same_file(path, source):
+                raise OutputError(f"{path}: is an input of this command ({source}); write it elsewhere")
+    if not overwrite:
+        for path in paths:
+            if path.exists() or path.is_symlink():
+                advice = hint or f"use --overwrite to replace it, or another {option or 'output folder'}"
+                raise OutputError(f"{path}: exists; {advice}")
+    return paths
+
+
+def check_file_destination(
+    path: str | os.PathLike, *, overwrite: bool = False, inputs: Sequence[str | os.PathLike] = ()
+) -> Path:
+    """:func:`check_destination` for one output file named by the user (e.g. image2text's OUT)."""
+    path = Path(path)
+    try:
+        if path.is_dir():
+            raise OutputError(f"{path}: is a folder; give a file name")
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot use this output file: {exc}") from None
+    return check_destination(path.parent, [path.name], overwrite=overwrite, inputs=inputs, option="")[0]
+
+
+@contextlib.contextmanager
+def created_folder(folder: str | os.PathLike) -> Iterator[Path]:
+    """Make ``folder`` (and its parents); if the body raises while it is still empty, remove it.
+
+    Only the folders made here are removed, and only while empty: nothing the body wrote, and
+    nothing that was there before, is ever deleted.
+    """
+    folder = Path(folder)
+    made: list[Path] = []
+    here = folder
+    while not here.exists() and here.parent != here:
+        made.append(here)
+        here = here.parent
+    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        yield folder
+    except BaseException:
+        for path in made:  # deepest first
+            with contextlib.suppress(OSError):
+                path.rmdir()  # fails (and stops nothing) when not empty
+        raise
