@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import errno
 import importlib.util
 import io
+import os
+import pickle
+import re
 import struct
 import zlib
 from pathlib import Path
@@ -13,8 +17,8 @@ import pytest
 import tomllib
 from PIL import Image, ImageFile
 
-from toolkit import images
-from toolkit.errors import ImageError, InputError
+from toolkit import images, inputs
+from toolkit.errors import ImageError, ImageTooLargeError, InputError
 from toolkit.images import (
     MAX_SIDE,
     PhaseMap,
@@ -402,7 +406,7 @@ def test_phase_map_is_validated_and_read_only():
 
 
 def test_missing_file(tmp_path):
-    with pytest.raises(ImageError, match=r"nope\.png: no such file"):
+    with pytest.raises(ImageError, match=r"nope\.png: image not found"):
         read_image(tmp_path / "nope.png")
     with pytest.raises(ImageError, match="is a folder"):
         read_image(tmp_path)
@@ -478,7 +482,7 @@ def test_bad_npy(tmp_path):
     with pytest.raises(ImageError, match=r"half\.npy: pixel value 0\.5 at \[row 0, column 1\]"):
         read_image(tmp_path / "half.npy")
     np.save(tmp_path / "obj.npy", np.array([[None]], dtype=object), allow_pickle=True)
-    with pytest.raises(ImageError, match=r"obj\.npy: not a readable \.npy array"):
+    with pytest.raises(ImageError, match=r"obj\.npy: \.npy array of dtype object \(Python objects\)"):
         read_image(tmp_path / "obj.npy")
     (tmp_path / "junk.npy").write_bytes(b"\x93NUMPY junk")
     with pytest.raises(ImageError, match=r"junk\.npy: not a readable"):
@@ -672,3 +676,205 @@ def test_example_compositions_match_readme(folder, name, size, expect):
         assert f"{f:.4f}" in readme, (phase, f)
     if folder != "fig2":
         assert pm.shape == (256, 256)
+
+
+# ---------------------------------------------------------------------------------------------- hostile paths
+
+
+def _loop(tmp_path: Path, name: str) -> Path:
+    os.symlink(tmp_path / f"{name}.b", tmp_path / name)
+    os.symlink(tmp_path / name, tmp_path / f"{name}.b")
+    return tmp_path / name
+
+
+def _not_a_folder(tmp_path: Path, name: str) -> Path:
+    (tmp_path / "file").write_bytes(b"x")
+    return tmp_path / "file" / name
+
+
+def _through_loop(tmp_path: Path, name: str) -> Path:
+    return _loop(tmp_path, "loop") / name
+
+
+def _device(tmp_path: Path, name: str) -> Path:
+    os.symlink("/dev/zero", tmp_path / name)  # never ends: must not be read
+    return tmp_path / name
+
+
+def _folder(tmp_path: Path, name: str) -> Path:
+    (tmp_path / name).mkdir()
+    return tmp_path / name
+
+
+def _dangling(tmp_path: Path, name: str) -> Path:
+    os.symlink(tmp_path / "gone", tmp_path / name)
+    return tmp_path / name
+
+
+def _long_name(tmp_path: Path, name: str) -> Path:
+    return tmp_path / ("x" * 300 + name)
+
+
+def _fifo(tmp_path: Path, name: str) -> Path:
+    os.mkfifo(tmp_path / name)  # opening it for reading would wait for a writer
+    return tmp_path / name
+
+
+BAD_PATHS = [
+    (_loop, "symlink loop"),
+    (_through_loop, "symlink loop"),
+    (_not_a_folder, "a part of the path is not a folder"),
+    (_device, "is a device, not a regular file"),
+    (_folder, "is a folder"),
+    (_dangling, "image not found"),
+    (_long_name, "file name too long"),
+    (_fifo, r"is a FIFO \(named pipe\), not a regular file"),
+]
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="POSIX paths")
+@pytest.mark.parametrize("suffix", [".png", ".txt", ".npy"])
+@pytest.mark.parametrize(("make", "reason"), BAD_PATHS, ids=[m.__name__[1:] for m, _ in BAD_PATHS])
+def test_unusable_paths_are_one_image_error(tmp_path, make, reason, suffix):
+    path = make(tmp_path, "img" + suffix)
+    with pytest.raises(ImageError, match=rf"img\{suffix}: (cannot read image: )?{reason}$") as info:
+        read_image(path)  # a FIFO is opened non-blocking and refused: this returns at once
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("exc", "reason"),
+    [
+        (PermissionError(errno.EACCES, "Permission denied"), "permission denied"),
+        (OSError(errno.EIO, "Input/output error"), "Input/output error"),
+    ],
+)
+def test_open_errors_are_named(tmp_path, monkeypatch, exc, reason):
+    path = save(tmp_path / "a.png", ASYM)
+
+    def refuse(*args, **kwargs):
+        raise exc
+
+    monkeypatch.setattr(inputs.os, "open", refuse)  # root reads any file: simulate the refusal
+    with pytest.raises(ImageError, match=rf"a\.png: cannot read image: {reason}$"):
+        read_image(path)
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0, reason="root may read anything")
+def test_permission_denied(tmp_path):
+    path = save(tmp_path / "a.png", ASYM)
+    path.chmod(0)
+    with pytest.raises(ImageError, match=r"a\.png: cannot read image: permission denied$"):
+        read_image(path)
+
+
+@pytest.mark.parametrize("suffix", [".png", ".tif", ".txt", ".npy"])
+def test_empty_file(tmp_path, suffix):
+    (tmp_path / f"e{suffix}").write_bytes(b"")
+    with pytest.raises(ImageError, match=rf"e\{suffix}: image file is empty \(0 bytes\)"):
+        read_image(tmp_path / f"e{suffix}")
+
+
+# ------------------------------------------------------------------------------------------- hostile contents
+
+
+def test_tiny_and_deep_images_read_exactly(tmp_path):
+    assert read_image(save(tmp_path / "one.png", np.array([[7]], np.uint8))).tolist() == [[7]]
+    floats = np.array([[0.0, 3.0], [65536.0, 1.0]], np.float32)
+    np.testing.assert_array_equal(read_image(save(tmp_path / "f.tif", floats)), floats.astype(np.int64))
+    (tmp_path / "crlf.txt").write_bytes(b"1\t2\r\n3\t4\r\n\r\n")  # Windows line endings
+    assert read_image(tmp_path / "crlf.txt").tolist() == [[1, 2], [3, 4]]
+    np.save(tmp_path / "fortran.npy", np.asfortranarray(ASYM.astype(">i4")))  # big-endian, column order
+    np.testing.assert_array_equal(read_image(tmp_path / "fortran.npy"), ASYM)
+
+
+def _npz(path: Path) -> None:
+    buf = io.BytesIO()
+    np.savez(buf, a=np.zeros(2))  # a zip archive of arrays, named .npy
+    path.write_bytes(buf.getvalue())
+
+
+def _npy_truncated(path: Path) -> None:
+    np.save(path, np.zeros((40, 40), np.int64))
+    path.write_bytes(path.read_bytes()[:-100])
+
+
+@pytest.mark.parametrize(
+    ("name", "write", "match"),
+    [
+        ("nan.tif", lambda p: save(p, np.array([[0.0, np.nan]], np.float32)), "pixel value nan at"),
+        ("inf.tif", lambda p: save(p, np.array([[np.inf, 0]], np.float32)), "pixel value inf at"),
+        ("neg.tif", lambda p: save(p, np.array([[0.0, -2.0]], np.float32)), "negative pixel value -2"),
+        ("crlf.txt", lambda p: p.write_bytes(b"1 2\r\n3\r\n"), "line 2 has 1 values, line 1 has 2"),
+        ("inf.txt", lambda p: p.write_text("1 inf\n"), "'inf' is not an integer"),
+        ("huge.txt", lambda p: p.write_text("1e300 1\n"), "value 1e300 is too large"),
+        ("bin.txt", lambda p: p.write_bytes(b"\x00\x01\xff\xfe" * 8), "not a text image"),
+        ("c.npy", lambda p: np.save(p, np.ones((2, 2), complex)), "dtype complex128; a phase image needs"),
+        ("u.npy", lambda p: np.save(p, np.array([["a"]])), "dtype <U1; a phase image needs integers"),
+        ("r.npy", lambda p: np.save(p, np.zeros(2, [("a", "i4")])), r"shape \(2,\); a phase image must"),
+        ("s.npy", lambda p: np.save(p, np.zeros((2, 2), [("a", "i4")])), r"dtype \[\('a', '<i4'\)\]"),
+        ("t.npy", _npy_truncated, r"truncated \.npy array: shape \(40, 40\) of int64 needs 12800 bytes"),
+        ("z.npy", _npz, r"not a readable \.npy array \(the magic string is not correct"),
+        ("j.png", lambda p: p.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 40), "not an image"),
+    ],
+)
+def test_bad_contents_are_one_image_error(tmp_path, name, write, match):
+    path = tmp_path / name
+    write(path)
+    with pytest.raises(ImageError, match=rf"{re.escape(name)}: .*{match}") as info:
+        read_image(path)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("name", "target", "patch"),
+    [
+        ("a.png", ImageFile.ImageFile, "load"),
+        ("a.txt", np, "loadtxt"),
+        ("a.npy", np.lib.format, "read_array"),
+    ],
+)
+def test_out_of_memory_is_not_called_corrupt(tmp_path, monkeypatch, name, target, patch):
+    path = tmp_path / name
+    if name.endswith(".png"):
+        save(path, ASYM)
+    elif name.endswith(".txt"):
+        write_text_image(path, ASYM)
+    else:
+        np.save(path, ASYM)
+
+    def no_memory(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(target, patch, no_memory)
+    with pytest.raises(ImageError, match=rf"{name}: out of memory reading the 4 x 3 pixel image") as info:
+        read_image(path)
+    assert "corrupt" not in str(info.value)
+
+
+def test_pixels_larger_than_the_machine_are_refused_before_decoding(tmp_path, monkeypatch):
+    path = save(tmp_path / "a.png", np.zeros((30, 40), np.uint8))
+    monkeypatch.setattr(images, "_machine_memory", lambda: 1000)  # 1200 px of 1 byte do not fit
+    monkeypatch.setattr(ImageFile.ImageFile, "load", lambda self: pytest.fail("decoded"))
+    with pytest.raises(ImageError, match=r"a\.png: the 40 x 30 pixel image needs 0\.0 GiB .* memory"):
+        read_image(path, allow_large=True)
+
+
+def test_decompression_bomb_is_named(tmp_path, monkeypatch):
+    path = save(tmp_path / "a.png", ASYM)
+
+    def bomb(self):
+        raise Image.DecompressionBombError("Image size (1e12 pixels) exceeds limit")
+
+    monkeypatch.setattr(ImageFile.ImageFile, "load", bomb)
+    with pytest.raises(ImageError, match=r"a\.png: refused as a decompression bomb by pillow \(Image size"):
+        read_image(path)
+
+
+def test_too_large_error_is_reworded_and_survives_a_broadcast(tmp_path):
+    wide = save(tmp_path / "wide.png", np.zeros((1, MAX_SIDE + 1), dtype=np.uint8))
+    with pytest.raises(ImageTooLargeError) as info:
+        read_image(wide)
+    exc = pickle.loads(pickle.dumps(info.value))  # MPI bcast pickles the error
+    assert str(exc) == str(info.value) and isinstance(exc, ImageError)
+    assert str(exc.spelled("--allow-large")).endswith("allow large images (--allow-large) to read it")

@@ -12,23 +12,23 @@ from conftest import EXAMPLES, mpirun_path
 from toolkit.parallel import root_only
 
 CHILD = r"""
-import json, sys
+import json, os, sys
 from pathlib import Path
 from PIL import Image
 
 reads = {"case": 0, "image": 0}
-_read_text, _open = Path.read_text, Image.open
+_os_open, _open = os.open, Image.open
 
-def read_text(self, *a, **k):
-    if self.name in ("case.toml", "missing.toml"):  # not the mineral library, read by every rank
+def os_open(path, *a, **k):  # toolkit.inputs opens every input file with os.open
+    if Path(path).name in ("case.toml", "missing.toml"):  # not the mineral library, read by every rank
         reads["case"] += 1
-    return _read_text(self, *a, **k)
+    return _os_open(path, *a, **k)
 
 def image_open(*a, **k):
     reads["image"] += 1
     return _open(*a, **k)
 
-Path.read_text, Image.open = read_text, image_open
+os.open, Image.open = os_open, image_open
 
 from mpi4py import MPI
 from toolkit.api import case_phase_map

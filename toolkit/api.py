@@ -30,20 +30,27 @@ def case_phase_map(case: Case):
     appear once, on rank 0; an error is raised on every rank).
     """
     from . import images
+    from .errors import ImageTooLargeError
     from .parallel import root_only
 
+    where = case.path.name if case.path else "<case>"
     if case.image is None:
-        raise CaseError(f"{case.path.name if case.path else '<case>'}: the case has no [image]")
-    return root_only(
-        lambda: images.read_phase_map(
-            case.image.path,
-            case.legend(),
-            case.sample_size,
-            tolerance=case.image.tolerance,
-            unmatched=case.image.unmatched,
-            allow_large=case.image.allow_large,
-        )
-    )
+        raise CaseError(f"{where}: the case has no [image]")
+
+    def read():
+        try:
+            return images.read_phase_map(
+                case.image.path,
+                case.legend(),
+                case.sample_size,
+                tolerance=case.image.tolerance,
+                unmatched=case.image.unmatched,
+                allow_large=case.image.allow_large,
+            )
+        except ImageTooLargeError as exc:  # the permission is a case file key here
+            raise exc.spelled(f"allow_large = true in the [image] table of {where}") from None
+
+    return root_only(read)
 
 
 def case_fractions(case: Case) -> list[float]:

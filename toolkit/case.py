@@ -43,6 +43,7 @@ from pathlib import Path
 
 from . import elastic
 from .errors import CaseError, InputError
+from .inputs import absolute, read_input
 from .minerals import get_mineral
 
 try:  # Python >= 3.11
@@ -53,6 +54,9 @@ except ModuleNotFoundError:  # pragma: no cover
 __all__ = ["PLANES", "Phase", "ImageSpec", "Case", "load_case", "parse_case"]
 
 PLANES = ("strain", "stress")
+
+#: Largest case file read (a case is a few kB; this refuses e.g. an image given as the case).
+MAX_CASE_BYTES = 1 << 20
 
 #: Allowed keys of each table; values are the accepted Python types (after TOML parsing).
 _NUMBER = (int, float)
@@ -220,12 +224,12 @@ def load_case(path: str | Path) -> Case:
     path = Path(path)
 
     def read() -> str:
+        data = read_input(path, "case file", CaseError, max_bytes=MAX_CASE_BYTES)
         try:
-            return path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise CaseError(f"{path}: case file not found") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise CaseError(f"{path}: cannot read case file ({exc})") from None
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise CaseError(f"{path}: cannot read case file: not UTF-8 text (byte {exc.start})") from None
+        return text.replace("\r\n", "\n").replace("\r", "\n")  # as text mode reads it
 
     return parse_case(root_only(read), path=path)  # under MPI: read on rank 0, text broadcast
 
@@ -268,7 +272,7 @@ def parse_case(text: str, *, path: str | Path | None = None) -> Case:
         if not math.isfinite(tol) or tol < 0:
             raise CaseError(f"{where}: [image] tolerance={tol} must be >= 0")
         image = ImageSpec(
-            path=(base / img["path"]).resolve(),
+            path=absolute(base / img["path"]),
             tolerance=tol,
             unmatched=img.get("unmatched", "error"),
             allow_large=img.get("allow_large", False),
@@ -296,7 +300,7 @@ def parse_case(text: str, *, path: str | Path | None = None) -> Case:
         raise CaseError(f"{where}: [model] matrix={matrix!r} is not a phase ({', '.join(index)})")
 
     out = tables["output"].get("dir")
-    output_dir = (base / out).resolve() if out else (base / f"{path.stem}_results" if path else None)
+    output_dir = absolute(base / out) if out else (base / f"{path.stem}_results" if path else None)
 
     return Case(
         name=data.get("name", path.stem if path else "case"),

@@ -4,12 +4,15 @@ Every error a user can cause by bad input is an :class:`InputError` whose messag
 naming what is wrong and where (file, phase, field). The CLI turns it into exit status 2.
 """
 
+from __future__ import annotations
+
 __all__ = [
     "ToolkitError",
     "ToolkitWarning",
     "InputError",
     "CaseError",
     "ImageError",
+    "ImageTooLargeError",
     "EngineError",
     "ConvergenceError",
 ]
@@ -29,6 +32,29 @@ class CaseError(InputError):
 
 class ImageError(InputError):
     """A phase image cannot be read or does not match its legend."""
+
+
+class ImageTooLargeError(ImageError):
+    """A phase image is wider or taller than the reader's limit without permission to read it.
+
+    The message ends with how to give that permission, ``how``, spelled for where the limit came
+    from: the API keyword (default), the case file key or the CLI option; a caller rewords it with
+    :meth:`spelled`. Picklable (MPI broadcasts errors).
+    """
+
+    def __init__(self, name: str, width: int, height: int, limit: int, how: str = "allow_large=True"):
+        super().__init__(name, width, height, limit, how)
+        self.name, self.width, self.height, self.limit, self.how = name, width, height, limit, how
+
+    def __str__(self) -> str:
+        return (
+            f"{self.name}: image is {self.width} x {self.height} pixels (width x height), more than"
+            f" {self.limit} on a side; allow large images ({self.how}) to read it"
+        )
+
+    def spelled(self, how: str) -> ImageTooLargeError:
+        """The same error, with the permission spelled ``how`` (e.g. ``"--allow-large"``)."""
+        return type(self)(self.name, self.width, self.height, self.limit, how)
 
 
 class EngineError(ToolkitError):

@@ -31,9 +31,17 @@ RGB, RGBA, LA      ``(Ny, Nx, 3)`` uint8 (LA: ``(Ny, Nx)``); every pixel must be
 =================  ==============================================================================
 
 Pixel values must be non-negative. Multi-page TIFFs and animated images are refused. An image wider
-or taller than :data:`MAX_SIDE` pixels is refused unless ``allow_large=True``; the size is checked
-from the file header before any pixel is decoded. The reader does its own size check, so pillow's
+or taller than :data:`MAX_SIDE` pixels is refused unless ``allow_large=True``
+(:class:`~toolkit.errors.ImageTooLargeError`, which callers reword for the case file key or the CLI
+option), and so is one whose pixels alone exceed the machine's memory; both are checked from the
+file header before any pixel is decoded. The reader does its own size check, so pillow's
 decompression-bomb limit (``PIL.Image.MAX_IMAGE_PIXELS``) is lifted while it reads and restored after.
+Running out of memory while decoding is reported as such (with the image size), apart from a
+truncated or corrupt file.
+
+Files are opened with :func:`toolkit.inputs.open_input`: a missing file, a symlink loop, a folder, a
+FIFO or a device (never waited on or read), permission denied or a too long name are one
+ImageError naming the path and the reason.
 
 Legend rules
 ------------
@@ -60,12 +68,14 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFile, ImageFont, UnidentifiedImageError
 
 from .atomic import atomic_path
-from .errors import ImageError, InputError, ToolkitWarning
+from .errors import ImageError, ImageTooLargeError, InputError, ToolkitWarning
+from .inputs import open_input, path_reason
 
 __all__ = [
     "MAX_SIDE",
@@ -212,14 +222,40 @@ class PhaseMap:
 # readers
 
 
-def _check_side(name: str, width: int, height: int, allow_large: bool) -> None:
+def _check_side(name: str, width: int, height: int, allow_large: bool, bytes_per_pixel: int) -> None:
+    """Refuse an empty image, one over :data:`MAX_SIDE` (unless ``allow_large``) and one whose
+    pixels alone would not fit in this machine's memory; all before any pixel is decoded."""
     if width == 0 or height == 0:
         raise ImageError(f"{name}: image is empty ({width} x {height} pixels)")
     if not allow_large and (width > MAX_SIDE or height > MAX_SIDE):
+        raise ImageTooLargeError(name, width, height, MAX_SIDE)
+    need, have = width * height * bytes_per_pixel, _machine_memory()
+    if have is not None and need > have:
         raise ImageError(
-            f"{name}: image is {width} x {height} pixels (width x height), more than {MAX_SIDE} on a side;"
-            " allow large images (allow_large=True) to read it"
+            f"{name}: the {width} x {height} pixel image needs {need / 2**30:.1f} GiB for its pixels,"
+            f" more than this machine's {have / 2**30:.1f} GiB of memory"
         )
+
+
+def _machine_memory() -> int | None:
+    """Physical memory in bytes, or None where the system does not tell."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+@contextlib.contextmanager
+def _out_of_memory(name: str, width: int, height: int, bytes_per_pixel: int) -> Iterator[None]:
+    """Turn a MemoryError while decoding into an ImageError naming the image size."""
+    try:
+        yield
+    except MemoryError:
+        mib = width * height * bytes_per_pixel / 2**20
+        raise ImageError(
+            f"{name}: out of memory reading the {width} x {height} pixel image"
+            f" ({mib:.0f} MiB of pixels); free memory or use a smaller image"
+        ) from None
 
 
 @contextlib.contextmanager
@@ -237,11 +273,11 @@ def _pillow_guard() -> Iterator[None]:
             Image.MAX_IMAGE_PIXELS, ImageFile.LOAD_TRUNCATED_IMAGES = old_max, old_trunc
 
 
-def _png_header_size(path: Path) -> tuple[int, int] | None:
+def _png_header_size(fh: BinaryIO) -> tuple[int, int] | None:
     """(width, height) from a PNG's IHDR, or None if the file does not start like a PNG."""
     try:
-        with open(path, "rb") as fh:
-            head = fh.read(24)
+        fh.seek(0)
+        head = fh.read(24)
     except OSError:
         return None
     if len(head) < 24 or not head.startswith(_PNG_SIGNATURE) or head[12:16] != b"IHDR":
@@ -317,30 +353,56 @@ def _pillow_pixels(img: Image.Image, name: str, palette: str) -> tuple[np.ndarra
     raise ImageError(f"{name}: unsupported pixel mode {mode!r}; save it as 8- or 16-bit gray, palette or RGB")
 
 
-def _read_pillow(path: Path, name: str, allow_large: bool, palette: str) -> tuple[np.ndarray, bool]:
+#: What pillow raises on a damaged file, by plugin (OSError: truncated or broken data stream;
+#: SyntaxError, struct.error, IndexError, KeyError, TypeError: bad headers and tables; EOFError: a
+#: frame that is not there). MemoryError and DecompressionBombError are told apart from these.
+_DECODE_ERRORS = (OSError, ValueError, SyntaxError, EOFError, struct.error, IndexError, KeyError, TypeError)
+
+
+def _bomb(name: str, exc: BaseException) -> ImageError:
+    return ImageError(f"{name}: refused as a decompression bomb by pillow ({_one_line(exc)})")
+
+
+def _pillow_bytes_per_pixel(mode: str) -> int:
+    """Bytes per pixel pillow keeps in memory for ``mode`` (multi-band modes take 4)."""
+    if mode.startswith("I;16"):
+        return 2
+    return 4 if mode in ("I", "F") or len(mode) > 1 else 1
+
+
+def _read_pillow(fh: BinaryIO, name: str, allow_large: bool, palette: str) -> tuple[np.ndarray, bool]:
     with _pillow_guard():
         try:
-            img = Image.open(path)
+            img = Image.open(fh)
         except UnidentifiedImageError:
-            size = _png_header_size(path)
+            size = _png_header_size(fh)
             if size is not None and 0 in size:
                 raise ImageError(f"{name}: image is empty ({size[0]} x {size[1]} pixels)") from None
             raise ImageError(f"{name}: not an image (pillow cannot identify the format)") from None
-        except OSError as exc:
+        except Image.DecompressionBombError as exc:
+            raise _bomb(name, exc) from None
+        except MemoryError:
+            raise ImageError(f"{name}: out of memory opening the image") from None
+        except (OSError, ValueError) as exc:  # ValueError: e.g. a PNG text chunk too large
             raise ImageError(f"{name}: cannot open image: {_one_line(exc)}") from None
         with img:
             width, height = img.size
-            _check_side(name, width, height, allow_large)
-            frames = getattr(img, "n_frames", 1)
-            if frames > 1:
-                raise ImageError(
-                    f"{name}: has {frames} pages/frames; a phase image must be a single-page image"
-                )
-            try:
-                img.load()
-            except Exception as exc:  # any decoder failure is a bad file
-                raise ImageError(f"{name}: truncated or corrupt image data ({_one_line(exc)})") from None
-            return _pillow_pixels(img, name, palette)
+            bpp = _pillow_bytes_per_pixel(img.mode)
+            _check_side(name, width, height, allow_large, bpp)
+            with _out_of_memory(name, width, height, bpp):
+                try:
+                    frames = getattr(img, "n_frames", 1)
+                    if frames == 1:
+                        img.load()
+                except Image.DecompressionBombError as exc:
+                    raise _bomb(name, exc) from None
+                except _DECODE_ERRORS as exc:
+                    raise ImageError(f"{name}: truncated or corrupt image data ({_one_line(exc)})") from None
+                if frames > 1:
+                    raise ImageError(
+                        f"{name}: has {frames} pages/frames; a phase image must be a single-page image"
+                    )
+                return _pillow_pixels(img, name, palette)
 
 
 def _int_token(token: str) -> int | None:
@@ -358,20 +420,27 @@ def _int_token(token: str) -> int | None:
     return None
 
 
-def _read_text(path: Path, name: str, allow_large: bool) -> np.ndarray:
+def _read_text(fh: BinaryIO, name: str, allow_large: bool) -> np.ndarray:
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        text = fh.read().decode("utf-8-sig")
     except UnicodeDecodeError:
         raise ImageError(f"{name}: not a text image (the file is not UTF-8 text)") from None
     except OSError as exc:
-        raise ImageError(f"{name}: cannot read: {_one_line(exc)}") from None
+        raise ImageError(f"{name}: cannot read image: {path_reason(exc)}") from None
+    except MemoryError:
+        raise ImageError(f"{name}: out of memory reading the text image") from None
     lines = text.splitlines()
     while lines and not lines[-1].strip():
         lines.pop()
     if not lines:
         raise ImageError(f"{name}: text image is empty (0 x 0 pixels)")
     ncols = len(lines[0].split())
-    _check_side(name, ncols, len(lines), allow_large)
+    _check_side(name, ncols, len(lines), allow_large, 8)
+    with _out_of_memory(name, ncols, len(lines), 8):
+        return _parse_text(name, lines, ncols)
+
+
+def _parse_text(name: str, lines: list[str], ncols: int) -> np.ndarray:
     for k, line in enumerate(lines):
         if not line.strip():
             raise ImageError(f"{name}: line {k + 1} of the text image is empty")
@@ -412,46 +481,61 @@ def _scan_text(name: str, lines: list[str], ncols: int) -> None:
                 raise ImageError(f"{name}: line {k + 1}, column {m + 1}: value {token} is too large")
 
 
-def _read_npy(path: Path, name: str, allow_large: bool) -> np.ndarray:
+def _npy_header(fh: BinaryIO, name: str) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype from a .npy header (nothing else is read); ImageError if it is not one."""
+    fmt = np.lib.format
     try:
-        arr = np.load(path, mmap_mode="r", allow_pickle=False)
-    except (ValueError, OSError, EOFError) as exc:
+        version = fmt.read_magic(fh)
+        read_header = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+        shape, _, dtype = read_header(fh)
+    except (ValueError, OSError, EOFError, SyntaxError, TypeError) as exc:
         raise ImageError(f"{name}: not a readable .npy array ({_one_line(exc)})") from None
-    if not isinstance(arr, np.ndarray):
-        raise ImageError(f"{name}: not a single .npy array")
-    if arr.ndim != 2:
-        raise ImageError(f"{name}: .npy array has shape {arr.shape}; a phase image must be 2D (Ny, Nx)")
-    ny, nx = arr.shape
-    _check_side(name, nx, ny, allow_large)
-    kind = arr.dtype.kind
-    if kind == "b":
-        out = np.array(arr, dtype=np.uint8)
-    elif kind in "iu":
-        out = np.array(arr)
-    elif kind == "f":
-        out = _whole_floats(name, np.array(arr, dtype=np.float64))
-    else:
-        raise ImageError(f"{name}: .npy array of dtype {arr.dtype}; a phase image needs integers")
-    del arr
-    _first_negative(name, out)
-    return out
+    return shape, dtype
+
+
+def _read_npy(fh: BinaryIO, name: str, allow_large: bool) -> np.ndarray:
+    shape, dtype = _npy_header(fh, name)
+    if len(shape) != 2:
+        raise ImageError(f"{name}: .npy array has shape {shape}; a phase image must be 2D (Ny, Nx)")
+    kind = dtype.kind
+    if kind not in "biuf" or dtype.fields is not None or dtype.subdtype is not None:
+        what = "object (Python objects)" if dtype.hasobject else str(dtype)
+        raise ImageError(f"{name}: .npy array of dtype {what}; a phase image needs integers")
+    ny, nx = shape
+    _check_side(name, nx, ny, allow_large, max(dtype.itemsize, 8 if kind == "f" else 1))
+    need, have = nx * ny * dtype.itemsize, os.fstat(fh.fileno()).st_size - fh.tell()
+    if have < need:
+        raise ImageError(
+            f"{name}: truncated .npy array: shape {shape} of {dtype} needs {need} bytes of data,"
+            f" the file has {have}"
+        )
+    with _out_of_memory(name, nx, ny, dtype.itemsize):
+        try:
+            fh.seek(0)
+            arr = np.lib.format.read_array(fh, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise ImageError(f"{name}: not a readable .npy array ({_one_line(exc)})") from None
+        if kind == "b":
+            arr = arr.astype(np.uint8)
+        elif kind == "f":
+            arr = _whole_floats(name, arr.astype(np.float64, copy=False))
+    _first_negative(name, arr)
+    return arr
 
 
 def _read(path, allow_large: bool, palette: str) -> tuple[np.ndarray, bool]:
     if palette not in ("rgb", "index"):
         raise InputError(f"palette={palette!r} must be 'rgb' or 'index'")
-    p = Path(path)
     name = str(path)
-    if not p.exists():
-        raise ImageError(f"{name}: no such file")
-    if p.is_dir():
-        raise ImageError(f"{name}: is a folder, not an image file")
-    suffix = p.suffix.lower()
-    if suffix == ".txt":
-        return _read_text(p, name, allow_large), False
-    if suffix == ".npy":
-        return _read_npy(p, name, allow_large), False
-    return _read_pillow(p, name, allow_large, palette)
+    suffix = Path(name).suffix.lower()
+    with open_input(path, "image", ImageError) as fh:
+        if os.fstat(fh.fileno()).st_size == 0:
+            raise ImageError(f"{name}: image file is empty (0 bytes)")
+        if suffix == ".txt":
+            return _read_text(fh, name, allow_large), False
+        if suffix == ".npy":
+            return _read_npy(fh, name, allow_large), False
+        return _read_pillow(fh, name, allow_large, palette)
 
 
 def read_image(path, *, allow_large: bool = False, palette: str = "rgb") -> np.ndarray:
@@ -474,7 +558,8 @@ def read_image(path, *, allow_large: bool = False, palette: str = "rgb") -> np.n
     Raises
     ------
     ImageError
-        One line naming the file and the problem.
+        One line naming the file and the problem; :class:`~toolkit.errors.ImageTooLargeError` for
+        an image over :data:`MAX_SIDE` without ``allow_large``.
     """
     return _read(path, allow_large, palette)[0]
 
