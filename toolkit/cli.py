@@ -92,8 +92,14 @@ def cmd_inspect(args) -> int:
 
 def cmd_image2text(args) -> int:
     from . import images
+    from .errors import ImageTooLargeError
+    from .outputs import check_output
 
-    raw = images.read_image(args.input, allow_large=args.allow_large)
+    check_output(args.output, [args.input], overwrite=args.overwrite)
+    try:
+        raw = images.read_image(args.input, allow_large=args.allow_large)
+    except ImageTooLargeError as exc:
+        raise exc.spelled("--allow-large") from None
     if raw.ndim != 2:
         raise InputError(
             f"{args.input}: colour image: image2text writes integer labels; convert to gray levels first"
@@ -537,6 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", help="PNG/TIFF/BMP/.npy/.txt image")
     p.add_argument("output", help="text image to write")
     p.add_argument("--allow-large", action="store_true", help="accept images larger than 8192 px a side")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.set_defaults(func=cmd_image2text)
     return parser
 

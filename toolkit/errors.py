@@ -13,6 +13,7 @@ __all__ = [
     "CaseError",
     "ImageError",
     "ImageTooLargeError",
+    "OutputError",
     "EngineError",
     "ConvergenceError",
 ]
@@ -55,6 +56,10 @@ class ImageTooLargeError(ImageError):
     def spelled(self, how: str) -> ImageTooLargeError:
         """The same error, with the permission spelled ``how`` (e.g. ``"--allow-large"``)."""
         return type(self)(self.name, self.width, self.height, self.limit, how)
+
+
+class OutputError(InputError):
+    """An output path is unusable, is an input, or holds a file that may not be replaced."""
 
 
 class EngineError(ToolkitError):
