@@ -238,6 +238,8 @@ HOSTILE = [
         r"c\.toml: cannot read case file: not UTF-8 text \(byte 6\)",
     ),
     ("image-loop", _inspect(lambda t: _loop(t) and _case(t)), r"img\.png: cannot read image: symlink loop"),
+    ("image-nul", _inspect(lambda t: _case(t, image="a\\u0000.png")), r"a\x00\.png: cannot read image: inv"),
+    ("image-empty-path", _inspect(lambda t: _case(t, image=" ")), r"c\.toml: \[image\] path=' ' is empty"),
     (
         "image-folder",
         _inspect(lambda t: (t / "img.png").mkdir() or _case(t)),

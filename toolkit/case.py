@@ -268,6 +268,8 @@ def parse_case(text: str, *, path: str | Path | None = None) -> Case:
         img = tables["image"]
         if "path" not in img:
             raise CaseError(f"{where}: [image] 'path' is required")
+        if not img["path"].strip():
+            raise CaseError(f"{where}: [image] path={img['path']!r} is empty; give the image file")
         tol = float(img.get("tolerance", 0.0))
         if not math.isfinite(tol) or tol < 0:
             raise CaseError(f"{where}: [image] tolerance={tol} must be >= 0")

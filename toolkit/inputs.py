@@ -128,8 +128,8 @@ def read_input(path, what: str = "file", error: type[InputError] = InputError, *
 
 def absolute(path) -> Path:
     """``Path(path).resolve()``, or the plain absolute path when it cannot be resolved (a symlink
-    loop, a permission problem): the reader of the file then reports what is wrong with it."""
+    loop, a permission problem, a NUL character): the reader of the file then reports it."""
     try:
         return Path(path).resolve()
-    except (OSError, RuntimeError):
+    except (OSError, RuntimeError, ValueError):  # ValueError: a NUL character in the name
         return Path(os.path.abspath(path))
