@@ -80,7 +80,7 @@ def test_an_input_is_never_an_output_even_with_overwrite(tmp_path, link):
         target.symlink_to(source)
     else:
         os.link(source, target)
-    with pytest.raises(OutputError, match="is an input of this command"):
+    with pytest.raises(OutputError, match="is the input file"):
         check_destination(out, ["image.png"], overwrite=True, inputs=[source])
 
 

@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 from .errors import OutputError
+from .inputs import path_reason
 
 __all__ = ["check_destination", "check_file_destination", "created_folder", "same_file"]
 
@@ -35,7 +37,7 @@ def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
     except (OSError, ValueError):
         try:
             return Path(a).resolve() == Path(b).resolve()
-        except (OSError, RuntimeError):
+        except (OSError, RuntimeError, ValueError):  # a loop, a NUL in a name: the reader says so
             return False
 
 
@@ -58,7 +60,7 @@ def _check_writable_folder(folder: Path, option: str) -> None:
     try:
         exists = folder.exists()
     except (OSError, RuntimeError) as exc:  # a symlink loop, a name too long
-        raise OutputError(f"{where}: cannot use this output folder: {exc}") from None
+        raise OutputError(f"{where}: cannot use this output folder: {path_reason(exc)}") from None
     if folder.is_symlink() and not exists:
         raise OutputError(f"{where}: is a broken symbolic link, not a folder")
     if exists and not folder.is_dir():
@@ -70,8 +72,7 @@ def _check_writable_folder(folder: Path, option: str) -> None:
         with tempfile.TemporaryFile(dir=base, prefix=".rve-toolkit-probe-"):
             pass
     except OSError as exc:
-        reason = exc.strerror or str(exc)
-        raise OutputError(f"{where}: cannot write in {base}: {reason}") from None
+        raise OutputError(f"{where}: cannot write in {base}: {path_reason(exc)}") from None
 
 
 def check_destination(
@@ -111,7 +112,7 @@ def check_destination(
     for path in paths:
         for source in inputs:
             if same_file(path, source):
-                raise OutputError(f"{path}: is an input of this command ({source}); write it elsewhere")
+                raise OutputError(f"{path}: is the input file {source}; write the output elsewhere")
     if not overwrite:
         for path in paths:
             if path.exists() or path.is_symlink():
@@ -123,14 +124,25 @@ def check_destination(
 def check_file_destination(
     path: str | os.PathLike, *, overwrite: bool = False, inputs: Sequence[str | os.PathLike] = ()
 ) -> Path:
-    """:func:`check_destination` for one output file named by the user (e.g. image2text's OUT)."""
+    """:func:`check_destination` for one output file the user named (e.g. image2text's OUT).
+
+    Its folder must exist (a file name is not a request to make folders); the file must not be a
+    folder, an input, or (without ``overwrite``) an existing file.
+    """
     path = Path(path)
     try:
-        if path.is_dir():
-            raise OutputError(f"{path}: is a folder; give a file name")
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot use this output file: {exc}") from None
-    return check_destination(path.parent, [path.name], overwrite=overwrite, inputs=inputs, option="")[0]
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        mode = None
+    except (OSError, ValueError) as exc:
+        reason = path_reason(exc) if isinstance(exc, OSError) else "invalid file name"
+        raise OutputError(f"{path}: cannot write output: {reason}") from None
+    if mode is not None and stat.S_ISDIR(mode):
+        raise OutputError(f"{path}: cannot write output: is a folder; give a file name")
+    parent = path.parent
+    if not parent.is_dir():
+        raise OutputError(f"{path}: cannot write output: folder {parent} does not exist")
+    return check_destination(parent, [path.name], overwrite=overwrite, inputs=inputs, option="")[0]
 
 
 @contextlib.contextmanager
