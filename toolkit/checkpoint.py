@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, PackingError
 
 __all__ = [
     "CHECKPOINT_FILE",
@@ -357,8 +357,10 @@ def read_checkpoint(path: str | Path, comm=None) -> RunState:
     path = Path(path)
     state, has_bonded = root_only(lambda: _read_small(path), comm)
     if has_bonded:
-        try:
+        try:  # checked on every rank's block; all ranks raise the same error or none
             bonded = load_packing(path, comm, group="checkpoint/bonded")
+        except PackingError as exc:
+            raise PackingError(f"damaged checkpoint: {exc}; start a new run without --resume") from None
         except (KeyError, ValueError, TypeError, OSError) as exc:
             raise InputError(f"{path}: damaged checkpoint ({type(exc).__name__}: {exc}); run again") from None
         meta = dict(bonded.meta)

@@ -10,8 +10,11 @@ __all__ = [
     "InputError",
     "CaseError",
     "ImageError",
+    "PackingError",
+    "CoefficientsError",
     "EngineError",
     "ConvergenceError",
+    "CacheWarning",
 ]
 
 
@@ -31,6 +34,15 @@ class ImageError(InputError):
     """A phase image cannot be read or does not match its legend."""
 
 
+class PackingError(InputError):
+    """A stored packing (file or group) is missing, unreadable, or breaks its layout: the message names
+    the file, the dataset or attribute, and the first bad row."""
+
+
+class CoefficientsError(InputError):
+    """A bond-coefficients file (COEFFS.toml) or value is unreadable or out of range."""
+
+
 class EngineError(ToolkitError):
     """LAMMPS failed; the message quotes the failing deck line where known."""
 
@@ -41,3 +53,8 @@ class ConvergenceError(ToolkitError):
 
 class ToolkitWarning(UserWarning):
     """Base class of the toolkit's warnings: messages for the user, printed on one line by the CLI."""
+
+
+class CacheWarning(ToolkitWarning):
+    """A cache entry was damaged: it was moved aside (the message names it and what was wrong) and is
+    computed again."""

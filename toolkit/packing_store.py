@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_open, atomic_path
-from .errors import InputError
+from .errors import PackingError
 
 __all__ = [
     "Packing",
@@ -310,56 +310,94 @@ class root_h5:
 def load_packing(path: str | os.PathLike, comm=None, *, group: str = "/") -> Packing:
     """Read a packing written by :func:`save_packing` (or a packing group of a results file).
 
+    Everything the layout promises is checked on the way in (:mod:`toolkit.packing_check`):
+    datasets, dtypes and shapes, equal lengths, finite coordinates inside the box, positive radii,
+    phases within ``phase_names``, bonds between existing, distinct disks and no pair twice.
+
     With a communicator of more than one rank, every rank reads only its own block of rows and
     an equal share of the bonds, which go to the rank holding their first disk: the result is a
-    distributed packing (:mod:`toolkit.blocks`). Collective then.
+    distributed packing (:mod:`toolkit.blocks`). Collective then: each rank checks its block and
+    all ranks raise the same error (the first bad row) or none.
+
+    Bonds come back as ``(i, j)`` with ``i < j`` (a pair stored the other way round is the same bond).
 
     Raises
     ------
-    InputError
-        Missing file, not HDF5, or a dataset missing (message names the file and dataset).
+    PackingError
+        Missing file, a folder, not HDF5, unreadable, or any check above failed: one line naming the
+        file (and group), the dataset or attribute, and the first bad row.
     """
+    from . import blocks
+    from .packing_check import agree, check_bonds, check_duplicates, check_rows
+
+    path = Path(path)
+    where = str(path) if group in ("/", "") else f"{path}: group '{group}'"
+    rank, size = (0, 1) if blocks.size_of(comm) == 1 else (comm.Get_rank(), comm.Get_size())
+    problem = block = None
+    try:
+        block = _read_block(path, group, where, rank, size)
+    except PackingError as exc:
+        problem = (0, 0, str(exc))
+    if block is not None:
+        n, first, x, y, r, ph, bond_first, bonds, box, names, _meta = block
+        problem = check_rows(where, first, x, y, r, ph, box, len(names)) or check_bonds(
+            where, bond_first, bonds, n
+        )
+    agree(problem, comm)
+    n, first, x, y, r, ph, bond_first, bonds, box, names, meta = block
+    ph = ph.astype(np.int32)
+    pairs = np.sort(bonds.astype(np.int64), axis=1)
+    rows = np.arange(bond_first, bond_first + len(pairs), dtype=np.int64)
+    if size > 1:  # every pair to the rank of its first disk: a pair stored twice meets itself there
+        owner = blocks.owner_of(pairs[:, 0], blocks.block_offsets(n, size))
+        pairs, rows = blocks.route(comm, owner, pairs, rows)
+    agree(check_duplicates(where, pairs.reshape(-1, 2), rows), comm)
+    if size == 1:
+        return Packing(x=x, y=y, radius=r, box=box, bonds=pairs, phase=ph, phase_names=names, meta=meta)
+    return blocks.make_part(comm, x, y, r, pairs.reshape(-1, 2), box, phase=ph, phase_names=names, meta=meta)
+
+
+def _read_block(path: Path, group: str, where: str, rank: int, size: int):
+    """This rank's block of rows and share of bonds, after the layout checks; raises PackingError."""
     import h5py
 
     from . import blocks
+    from .packing_check import check_box, check_layout, one_line, phase_names_of
 
-    path = Path(path)
     if not path.exists():
-        raise InputError(f"{path}: packing file not found")
+        raise PackingError(f"{path}: packing file not found")
+    if path.is_dir():
+        raise PackingError(f"{path}: is a folder, not a packing file (HDF5)")
     try:
         h5 = h5py.File(path, "r")
     except OSError as exc:
-        raise InputError(f"{path}: not an HDF5 packing file ({exc})") from None
+        raise PackingError(f"{path}: not a readable HDF5 packing file ({one_line(exc)})") from None
     with h5:
-        if group not in h5:
-            raise InputError(f"{path}: no packing group '{group}'")
-        g = h5[group]
-        missing = [d for d in ("x", "y", "radius", "phase", "bonds", "box") if d not in g]
-        if missing:
-            raise InputError(f"{path}: not a packing file: dataset '{missing[0]}' missing")
-        skip = {"units", "format_version", "toolkit_version", "phase_names"}
-        meta = {k: _attr(v) for k, v in g.attrs.items() if k not in skip}
-        box = tuple(float(v) for v in g["box"][()])
-        names = tuple(json.loads(g.attrs.get("phase_names", "[]")))
-        if blocks.size_of(comm) == 1:
-            return Packing(
-                x=g["x"][()],
-                y=g["y"][()],
-                radius=g["radius"][()],
-                box=box,
-                bonds=g["bonds"][()],
-                phase=g["phase"][()],
-                phase_names=names,
-                meta=meta,
-            )
-        rank, size = comm.Get_rank(), comm.Get_size()
-        rows = blocks.block_offsets(len(g["x"]), size)
-        lo, hi = rows[rank], rows[rank + 1]
-        share = blocks.block_offsets(len(g["bonds"]), size)
-        bonds = g["bonds"][share[rank] : share[rank + 1]].reshape(-1, 2)
-        x, y, r, ph = (g[name][lo:hi] for name in ("x", "y", "radius", "phase"))
-    (bonds,) = blocks.route(comm, blocks.owner_of(bonds[:, 0], rows), bonds)
-    return blocks.make_part(comm, x, y, r, bonds.reshape(-1, 2), box, phase=ph, phase_names=names, meta=meta)
+        try:
+            if group not in h5 or not isinstance(h5[group], h5py.Group):
+                raise PackingError(f"{path}: no packing group '{group}'")
+            g = h5[group]
+            whole_file = group in ("/", "")
+            version = g.attrs.get("format_version")
+            if whole_file and version is None:
+                raise PackingError(f"{where}: attribute 'format_version' missing (not a toolkit packing)")
+            n, m = check_layout(g, where, version=version, units=g.attrs.get("units") if whole_file else None)
+            names = phase_names_of(g, where)
+            box = check_box(np.asarray(g["box"][()], float), where)
+            skip = {"units", "format_version", "toolkit_version", "phase_names"}
+            meta = {k: _attr(v) for k, v in g.attrs.items() if k not in skip}
+            rows = blocks.block_offsets(n, size)
+            lo, hi = rows[rank], rows[rank + 1]
+            share = blocks.block_offsets(m, size)
+            x, y, r = (np.asarray(g[name][lo:hi], float) for name in ("x", "y", "radius"))
+            ph = g["phase"][lo:hi]
+            bonds = g["bonds"][share[rank] : share[rank + 1]].reshape(-1, 2)
+        except PackingError:
+            raise
+        except (OSError, KeyError, ValueError, TypeError) as exc:  # h5py on a damaged file
+            raise PackingError(f"{where}: damaged packing file ({one_line(exc)})") from None
+    ph = ph.astype(np.int64)  # range-checked before it becomes the layout's int32
+    return n, lo, x, y, r, ph, share[rank], bonds, box, names, meta
 
 
 def _attr(value):
