@@ -58,7 +58,7 @@ def test_coefficients_file_round_trip_and_errors(tmp_path):
     with pytest.raises(InputError, match=r"coeffs\.toml: \[coefficients\.quartz\]: missing Kb"):
         load_coefficients(f)
     f.write_text("[coefficients.quartz]\nKr = -1.0\nKs = 0\nKb = 0\n")
-    with pytest.raises(InputError, match=r"\[coefficients\.quartz\]: Kr=-1 must be finite and >= 0"):
+    with pytest.raises(InputError, match=r"\[coefficients\.quartz\]: Kr=-1 must be in \[1e-06, 1e\+18\] N/m"):
         load_coefficients(f)
     f.write_text("[coefficients.quartz]\nKr = 1.0\nKs = 0\nKb = 0\nKt = 3\n")
     with pytest.raises(InputError, match="unknown key 'Kt'"):

@@ -51,17 +51,36 @@ COEFFS.toml
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import InputError
+from .errors import CoefficientsError
 
-__all__ = ["BondStiffness", "Coefficients", "series", "load_coefficients", "parse_coefficients"]
+__all__ = [
+    "BondStiffness",
+    "Coefficients",
+    "series",
+    "load_coefficients",
+    "parse_coefficients",
+    "coefficients_toml",
+    "KR_MIN",
+    "K_MAX",
+    "KB_MAX",
+]
 
 _FIELDS = ("Kr", "Ks", "Kb")
+
+
+#: Admissible range of each stiffness: Kr in [KR_MIN, K_MAX] N/m, Ks in [0, K_MAX] N/m and Kb in
+#: [0, KB_MAX] N m/rad (per unit thickness). See :class:`BondStiffness` for why.
+KR_MIN = 1e-6
+K_MAX = 1e18
+KB_MAX = 1e24
 
 
 @dataclass(frozen=True)
@@ -71,11 +90,34 @@ class BondStiffness:
     Attributes
     ----------
     Kr : float
-        Normal stiffness, N/m (> 0).
+        Normal stiffness, N/m, in [``KR_MIN``, ``K_MAX``] = [1e-6, 1e18].
     Ks : float
-        Shear stiffness, N/m (>= 0).
+        Shear stiffness, N/m, in [0, ``K_MAX``].
     Kb : float
-        Bending stiffness, N m/rad (>= 0).
+        Bending stiffness, N m/rad, in [0, ``KB_MAX``] = [0, 1e24].
+
+    Raises
+    ------
+    CoefficientsError
+        A value that is not a number or is outside its range (the message names it).
+
+    Notes
+    -----
+    Why these bounds. Per unit thickness Kr is a 2D modulus in Pa (a triangular lattice has
+    C11 = 3 sqrt(3)/4 Kr): rock phases lie within 1e8-1e12 Pa and no solid is stiffer than
+    diamond (~1.2e12 Pa), so K_MAX = 1e18 leaves six orders of magnitude for any convention, and
+    KR_MIN = 1e-6 N/m is fifteen orders below the softest mineral (a smaller value is a units
+    mistake). Kb scales as Kr r^2 (``kb Kr r_mean^2``, :mod:`toolkit.calibration`), so KB_MAX =
+    K_MAX x (1 km)^2.
+
+    The bounds also keep LAMMPS's double arithmetic finite. Its FIRE minimiser forms the squared
+    force norm sum_i |F_i|^2 and the power F . v, and a bond force is Kr (|r| - r0) ~ Kr e L for a
+    load strain e and a length L. With Kr <= 1e18 N/m, e <= 1 and L <= 1e6 m, |F| <= 1e24 and a
+    sum over 1e12 disks stays below 1e61, far from the 1.8e308 overflow; likewise the torques Kb
+    theta. ``Kr = 1e300`` with e = 1e-4 and millimetre disks gives |F| ~ 1e293, whose square is
+    ``inf``: NaN stresses. At the other end Kr >= 1e-6 keeps the squares of the smallest forces
+    (micrometre disks at e = 1e-6: 1e-18 N) far above the 1e-308 underflow, below which the force
+    criterion would be met before any relaxation. Zero Ks or Kb is exact (no such spring).
     """
 
     Kr: float
@@ -83,15 +125,15 @@ class BondStiffness:
     Kb: float = 0.0
 
     def __post_init__(self):
+        limits = {"Kr": (KR_MIN, K_MAX, "N/m"), "Ks": (0.0, K_MAX, "N/m"), "Kb": (0.0, KB_MAX, "N m/rad")}
         for name in _FIELDS:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise InputError(f"{name}={value!r} must be a number")
-            if not math.isfinite(value) or value < 0:
-                raise InputError(f"{name}={value:g} must be finite and >= 0")
+                raise CoefficientsError(f"{name}={value!r} must be a number")
+            low, high, unit = limits[name]
+            if not (math.isfinite(value) and low <= value <= high):
+                raise CoefficientsError(f"{name}={value:g} must be in [{low:g}, {high:g}] {unit}")
             object.__setattr__(self, name, float(value))
-        if self.Kr <= 0:
-            raise InputError(f"Kr={self.Kr:g} must be > 0 (a bond without normal stiffness holds nothing)")
 
     def as_tuple(self) -> tuple[float, float, float]:
         return (self.Kr, self.Ks, self.Kb)
@@ -137,11 +179,13 @@ class Coefficients:
 
     def __post_init__(self):
         if not self.phases:
-            raise InputError(f"{self.source}: no phase coefficients (need a [coefficients.PHASE] table)")
+            raise CoefficientsError(
+                f"{self.source}: no phase coefficients (need a [coefficients.PHASE] table)"
+            )
         for a, b in self.overrides:
             for name in (a, b):
                 if name not in self.phases:
-                    raise InputError(f"{self.source}: pair override {a}/{b}: unknown phase '{name}'")
+                    raise CoefficientsError(f"{self.source}: pair override {a}/{b}: unknown phase '{name}'")
 
     @classmethod
     def single(cls, Kr: float, Ks: float = 0.0, Kb: float = 0.0, *, name: str = "solid") -> Coefficients:
@@ -153,7 +197,7 @@ class Coefficients:
         for name in (a, b):
             if name not in self.phases:
                 known = ", ".join(self.phases)
-                raise InputError(f"{self.source}: no coefficients for phase '{name}' (have: {known})")
+                raise CoefficientsError(f"{self.source}: no coefficients for phase '{name}' (have: {known})")
         for key in ((a, b), (b, a)):
             if key in self.overrides:
                 return self.overrides[key]
@@ -169,7 +213,7 @@ class Coefficients:
         if not phase_names:
             if len(self.phases) != 1:
                 known = ", ".join(self.phases)
-                raise InputError(
+                raise CoefficientsError(
                     f"{self.source}: the packing is untagged (one phase) but {len(self.phases)} phases "
                     f"have coefficients ({known}); give exactly one"
                 )
@@ -182,40 +226,48 @@ def parse_coefficients(data: Mapping, *, source: str = "<coefficients>") -> Coef
     """Coefficients from a parsed COEFFS.toml mapping (see the module notes for the layout)."""
     unknown = set(data) - {"coefficients", "pairs"}
     if unknown:
-        raise InputError(
+        raise CoefficientsError(
             f"{source}: unknown top-level key '{sorted(unknown)[0]}' (allowed: coefficients, pairs)"
         )
     tables = data.get("coefficients")
     if not isinstance(tables, Mapping) or not tables:
-        raise InputError(f"{source}: need at least one [coefficients.PHASE] table with Kr, Ks, Kb")
+        raise CoefficientsError(f"{source}: need at least one [coefficients.PHASE] table with Kr, Ks, Kb")
     phases = {
-        str(name): _stiffness(spec, f"{source}: [coefficients.{name}]") for name, spec in tables.items()
+        str(name): _stiffness(spec, f"{source}: [coefficients.{_key(name)}]") for name, spec in tables.items()
     }
     overrides: dict[tuple[str, str], BondStiffness] = {}
     pairs = data.get("pairs", {})
     if not isinstance(pairs, Mapping):
-        raise InputError(f"{source}: [pairs] must be tables [pairs.PHASE_A.PHASE_B]")
+        raise CoefficientsError(f"{source}: [pairs] must be tables [pairs.PHASE_A.PHASE_B]")
     for a, inner in pairs.items():
         if not isinstance(inner, Mapping) or not all(isinstance(v, Mapping) for v in inner.values()):
-            raise InputError(f"{source}: [pairs.{a}] must hold tables [pairs.{a}.PHASE_B] with Kr, Ks, Kb")
+            raise CoefficientsError(
+                f"{source}: [pairs.{_key(a)}] must hold tables [pairs.{_key(a)}.PHASE_B] with Kr, Ks, Kb"
+            )
         for b, spec in inner.items():
-            overrides[(str(a), str(b))] = _stiffness(spec, f"{source}: [pairs.{a}.{b}]")
+            overrides[(str(a), str(b))] = _stiffness(spec, f"{source}: [pairs.{_key(a)}.{_key(b)}]")
     return Coefficients(phases, overrides, source=source)
+
+
+def _key(name) -> str:
+    """``name`` as a TOML key in a message: bare when it may be, else quoted."""
+    name = str(name)
+    return name if re.fullmatch(r"[A-Za-z0-9_-]+", name) else json.dumps(name, ensure_ascii=False)
 
 
 def _stiffness(spec, where: str) -> BondStiffness:
     if not isinstance(spec, Mapping):
-        raise InputError(f"{where} must be a table with Kr, Ks, Kb")
+        raise CoefficientsError(f"{where} must be a table with Kr, Ks, Kb")
     extra = set(spec) - set(_FIELDS)
     if extra:
-        raise InputError(f"{where}: unknown key '{sorted(extra)[0]}' (allowed: Kr, Ks, Kb)")
+        raise CoefficientsError(f"{where}: unknown key '{sorted(extra)[0]}' (allowed: Kr, Ks, Kb)")
     missing = [k for k in _FIELDS if k not in spec]
     if missing:
-        raise InputError(f"{where}: missing {missing[0]} (need Kr, Ks, Kb in N/m, N/m, N m/rad)")
+        raise CoefficientsError(f"{where}: missing {missing[0]} (need Kr, Ks, Kb in N/m, N/m, N m/rad)")
     try:
         return BondStiffness(spec["Kr"], spec["Ks"], spec["Kb"])
-    except InputError as exc:
-        raise InputError(f"{where}: {exc}") from None
+    except CoefficientsError as exc:
+        raise CoefficientsError(f"{where}: {exc}") from None
 
 
 def load_coefficients(path: str | os.PathLike) -> Coefficients:
@@ -223,8 +275,9 @@ def load_coefficients(path: str | os.PathLike) -> Coefficients:
 
     Raises
     ------
-    InputError
-        Missing file, TOML syntax error, or a bad table (message names the file and table).
+    CoefficientsError
+        Missing file, a folder, unreadable, not UTF-8 text, a TOML syntax error, or a bad table or
+        value (message names the file and table).
     """
     try:
         import tomllib
@@ -233,9 +286,44 @@ def load_coefficients(path: str | os.PathLike) -> Coefficients:
 
     path = Path(path)
     if not path.exists():
-        raise InputError(f"{path}: coefficients file not found")
+        raise CoefficientsError(f"{path}: coefficients file not found")
+    if path.is_dir():
+        raise CoefficientsError(f"{path}: is a folder, not a coefficients file (TOML)")
     try:
-        data = tomllib.loads(path.read_text())
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise CoefficientsError(f"{path}: cannot read coefficients file ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise CoefficientsError(
+            f"{path}: not a text file (byte {exc.start} is not UTF-8); expected a COEFFS.toml"
+        ) from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+        raise CoefficientsError(f"{path}: not valid TOML ({' '.join(str(exc).split())})") from None
     return parse_coefficients(data, source=path.name)
+
+
+def coefficients_toml(coefficients: Coefficients, comments: Sequence[str] = ()) -> str:
+    """The COEFFS.toml text of ``coefficients`` (what :func:`load_coefficients` reads back).
+
+    Written by a TOML writer (``tomli-w``), so any phase name round-trips: names with spaces,
+    dots, quotes, brackets or non-ASCII letters become quoted keys. ``comments`` go first, one
+    ``#`` line each. Floats are written exactly (shortest round-trip form).
+    """
+    import tomli_w
+
+    doc: dict = {"coefficients": {name: _table(c) for name, c in coefficients.phases.items()}}
+    if coefficients.overrides:
+        pairs: dict = {}
+        for (a, b), c in coefficients.overrides.items():
+            pairs.setdefault(a, {})[b] = _table(c)
+        doc["pairs"] = pairs
+    head = "".join(f"# {' '.join(line.split())}\n" for line in comments)
+    return head + ("\n" if head else "") + tomli_w.dumps(doc)
+
+
+def _table(c: BondStiffness) -> dict:
+    return {"Kr": c.Kr, "Ks": c.Ks, "Kb": c.Kb}
