@@ -48,7 +48,6 @@ import hashlib
 import json
 import logging
 import math
-import os
 import time
 import warnings
 from collections.abc import Sequence
@@ -59,8 +58,9 @@ import numpy as np
 
 from . import elastic
 from .atomic import atomic_path
+from .cache import cache_dir
 from .coefficients import BondStiffness, Coefficients
-from .errors import InputError, ToolkitWarning
+from .errors import CoefficientsError, InputError, ToolkitWarning
 
 __all__ = [
     "KS_GRID",
@@ -267,20 +267,22 @@ class Calibration:
         }
 
     def coefficients_toml(self) -> str:
-        """A COEFFS.toml for ``rve-toolkit load --coefficients`` (per unit thickness)."""
-        lines = [
-            "# Bond coefficients from rve-toolkit calibrate",
-            "# per unit thickness: Kr, Ks in N/m, Kb in N m/rad",
-            f"# plane {self.plane}; Kb = {self.table.kb_ratio:.6g} Kr r_mean^2, r_mean = {self.r_mean!r} m",
-        ]
+        """A COEFFS.toml for ``rve-toolkit load --coefficients`` (per unit thickness).
+
+        Written with a TOML writer (:func:`toolkit.coefficients.coefficients_toml`): any phase name
+        reads back as itself.
+        """
+        from .coefficients import coefficients_toml
+
         coefficients = self.coefficients()
-        for name, c in coefficients.phases.items():
-            lines += ["", f"[coefficients.{name}]", f"Kr = {c.Kr!r}", f"Ks = {c.Ks!r}", f"Kb = {c.Kb!r}"]
+        comments = [
+            "Bond coefficients from rve-toolkit calibrate",
+            "per unit thickness: Kr, Ks in N/m, Kb in N m/rad",
+            f"plane {self.plane}; Kb = {self.table.kb_ratio:.6g} Kr r_mean^2, r_mean = {self.r_mean!r} m",
+        ]
         if coefficients.overrides:
-            lines += ["", "# bonds between phases: calibrated to the series (Reuss) moduli of the two phases"]
-        for (a, b), c in coefficients.overrides.items():
-            lines += ["", f"[pairs.{a}.{b}]", f"Kr = {c.Kr!r}", f"Ks = {c.Ks!r}", f"Kb = {c.Kb!r}"]
-        return "\n".join(lines) + "\n"
+            comments.append("[pairs.A.B]: bonds between A and B, calibrated to their series (Reuss) moduli")
+        return coefficients_toml(coefficients, comments)
 
 
 # -- measuring ------------------------------------------------------------------------------------
@@ -341,21 +343,19 @@ def measure_table(spec, *, ks_grid=KS_GRID, kb_ratio=KB_RATIO, protocol=None, co
     )
 
 
-def cache_dir() -> Path:
-    """Where calibration tables are cached: ``$RVE_TOOLKIT_CACHE`` or ``~/.cache/rve-toolkit``."""
-    return Path(os.environ.get("RVE_TOOLKIT_CACHE") or Path.home() / ".cache" / "rve-toolkit")
-
-
 def _cache_file(key: dict, folder: Path) -> Path:
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     return folder / f"calibration-{digest}.h5"
+
+
+_TABLE_ARRAYS = ("ks", "k_over_kr", "mu_over_kr", "anisotropy")
 
 
 def save_table(path: Path, table: CalibrationTable) -> None:
     import h5py
 
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
-        for name in ("ks", "k_over_kr", "mu_over_kr", "anisotropy"):
+        for name in _TABLE_ARRAYS:
             h5.create_dataset(name, data=getattr(table, name))
         h5.attrs["kb_ratio"] = table.kb_ratio
         h5.attrs["key"] = json.dumps(table.key, sort_keys=True)
@@ -364,43 +364,100 @@ def save_table(path: Path, table: CalibrationTable) -> None:
         h5.attrs["units"] = "dimensionless (2D moduli per unit thickness / Kr)"
 
 
-def load_table(path: Path) -> CalibrationTable:
+def load_table(path: Path, key: dict | None = None) -> CalibrationTable:
+    """A table written by :func:`save_table`, checked: what a cached table must be to be used.
+
+    Arrays of one length (that of the key's ``ks_grid`` when the key has one) of finite values, the
+    grid ``ks`` > 0 and increasing, ``k / Kr`` and ``mu / Kr`` > 0, ``anisotropy`` >= 0, the
+    attributes finite (``kb_ratio`` >= 0, ``r_mean_ratio`` > 0), and the stored key equal to
+    ``key`` when given.
+
+    Raises
+    ------
+    toolkit.cache.CorruptEntry
+        A missing or bad dataset or attribute (the message names it); h5py's OSError for a file
+        that is not (or no longer) HDF5.
+    """
     import h5py
 
+    from .cache import CorruptEntry
+
     with h5py.File(path, "r") as h5:
-        return CalibrationTable(
-            ks=h5["ks"][()],
-            k_over_kr=h5["k_over_kr"][()],
-            mu_over_kr=h5["mu_over_kr"][()],
-            anisotropy=h5["anisotropy"][()],
-            kb_ratio=float(h5.attrs["kb_ratio"]),
-            key=json.loads(h5.attrs["key"]),
-            seconds=float(h5.attrs["seconds"]),
-            r_mean_ratio=float(h5.attrs["r_mean_ratio"]),
-        )
+        arrays = {}
+        for name in _TABLE_ARRAYS:
+            if not isinstance(h5.get(name), h5py.Dataset):
+                raise CorruptEntry(f"dataset '{name}' missing")
+            arrays[name] = np.asarray(h5[name][()], float)
+        attrs = {}
+        for name in ("kb_ratio", "seconds", "r_mean_ratio", "key"):
+            if name not in h5.attrs:
+                raise CorruptEntry(f"attribute '{name}' missing")
+            attrs[name] = h5.attrs[name]
+    try:
+        stored_key = json.loads(attrs["key"])
+    except (TypeError, ValueError):
+        raise CorruptEntry("attribute 'key' is not JSON") from None
+    grid = stored_key.get("ks_grid") if isinstance(stored_key, dict) else None
+    m = len(grid) if isinstance(grid, list) and grid else len(arrays["ks"])
+    positive = {"ks": True, "k_over_kr": True, "mu_over_kr": True, "anisotropy": False}
+    for name, values in arrays.items():
+        if values.shape != (m,):
+            raise CorruptEntry(f"dataset '{name}' has shape {values.shape}, expected ({m},)")
+        bad = np.flatnonzero(~np.isfinite(values) | ((values <= 0) if positive[name] else (values < 0)))
+        if len(bad):
+            rule = "finite and > 0" if positive[name] else "finite and >= 0"
+            raise CorruptEntry(f"dataset '{name}' row {bad[0]} = {values[bad[0]]:g}, must be {rule}")
+    if m < 2 or np.any(np.diff(arrays["ks"]) <= 0):
+        raise CorruptEntry("dataset 'ks' is not an increasing grid of two or more values")
+    numbers = {}
+    for name, low in (("kb_ratio", 0.0), ("seconds", 0.0), ("r_mean_ratio", None)):
+        try:
+            value = float(attrs[name])
+        except (TypeError, ValueError):
+            value = math.nan
+        if not math.isfinite(value) or (value <= 0 if low is None else value < low):
+            raise CorruptEntry(f"attribute '{name}' = {attrs[name]!r} is out of range")
+        numbers[name] = value
+    if key is not None and stored_key != json.loads(json.dumps(key, sort_keys=True)):
+        raise CorruptEntry("its stored key is not the one its name stands for")
+    return CalibrationTable(
+        ks=arrays["ks"],
+        k_over_kr=arrays["k_over_kr"],
+        mu_over_kr=arrays["mu_over_kr"],
+        anisotropy=arrays["anisotropy"],
+        kb_ratio=numbers["kb_ratio"],
+        key=stored_key,
+        seconds=numbers["seconds"],
+        r_mean_ratio=numbers["r_mean_ratio"],
+    )
 
 
 def calibration_table(
     spec, *, cache: Path | None = None, protocol=None, comm=None, **grid
 ) -> tuple[CalibrationTable, bool]:
-    """The table for ``spec`` from the cache, or measured and cached. Returns (table, from_cache)."""
+    """The table for ``spec`` from the cache, or measured and cached. Returns (table, from_cache).
+
+    A damaged cached table is moved aside with a :class:`~toolkit.errors.CacheWarning` and measured
+    again (:mod:`toolkit.cache`). Collective: rank 0 reads and writes the cache, every rank gets the
+    same table.
+    """
+    from .cache import read_entry
     from .engine import mpi_comm
+    from .parallel import root_only
 
     comm = comm if comm is not None else mpi_comm()
     key = table_key(spec, protocol=protocol, **grid)
     path = _cache_file(key, cache or cache_dir())
-    if path.exists():
-        try:
-            table = load_table(path)
-            if table.key == json.loads(json.dumps(key, sort_keys=True)):
-                return table, True
-        except (OSError, KeyError, ValueError):
-            log.warning("calibration cache %s unreadable; measuring again", path)
+    table = read_entry(path, lambda p: load_table(p, key), comm)
+    if table is not None:
+        return table, True
     table = measure_table(spec, protocol=protocol, comm=comm, **grid)
-    if comm.Get_rank() == 0:
+
+    def store() -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         save_table(path, table)
-    comm.Barrier()
+
+    root_only(store, comm)
     return table, False
 
 
@@ -420,7 +477,10 @@ def calibrate_phase(
         kr = k / kk
     else:  # closest in log: geometric mean of the two ratios
         kr = math.sqrt((k / kk) * (mu / mm))
-    coeffs = BondStiffness(kr, ks * kr, table.kb_ratio * kr * r_mean**2)
+    try:
+        coeffs = BondStiffness(kr, ks * kr, table.kb_ratio * kr * r_mean**2)
+    except CoefficientsError as exc:
+        raise CoefficientsError(f"phase '{name}': target k={k:g}, mu={mu:g} Pa needs bond {exc}") from None
     realized = (kr * kk, kr * mm)
     if not reachable:
         lo, hi = table.nu_range

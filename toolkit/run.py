@@ -32,7 +32,14 @@ from .case import Case
 from .errors import ConvergenceError, EngineError, InputError, ToolkitError
 from .parallel import root_only, say
 
-__all__ = ["RunResult", "run_case", "write_outputs", "next_run_dir", "packing_cache_path"]
+__all__ = [
+    "RunResult",
+    "run_case",
+    "write_outputs",
+    "next_run_dir",
+    "packing_cache_path",
+    "read_cached_packing",
+]
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +87,19 @@ def packing_cache_path(spec, folder: Path) -> Path:
     key["toolkit"] = __version__
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     return folder / f"packing-{digest}.h5"
+
+
+def read_cached_packing(path: Path, comm=None):
+    """The cached bonded packing in ``path``, or None when there is none or it is damaged.
+
+    A damaged entry (any :class:`~toolkit.errors.PackingError` of the checks on load) is moved
+    aside with a :class:`~toolkit.errors.CacheWarning` (:mod:`toolkit.cache`), so that the caller
+    generates the packing again. Collective: every rank reads its block; all take the same decision.
+    """
+    from .cache import read_entry
+    from .packing_store import load_packing
+
+    return read_entry(Path(path), lambda p: load_packing(p, comm), comm, collective=True)
 
 
 @dataclass
@@ -250,7 +270,7 @@ def run_case(
     from .engine import mpi_comm
     from .loading import LoadProtocol, effective_tensor
     from .packing import make_packing, tag_packing
-    from .packing_store import load_packing, save_packing
+    from .packing_store import save_packing
     from .stress import CASES
 
     comm = comm if comm is not None else mpi_comm()
@@ -314,9 +334,9 @@ def run_case(
         bonded, cached = state.bonded, state.packing_cached
         _progress(f"[packing]     {bonded.n} disks from the checkpoint  {_elapsed(t_all)}")
     else:
-        cached = path.exists()
+        bonded = read_cached_packing(path, comm)  # None: not cached, or damaged and set aside
+        cached = bonded is not None
         if cached:
-            bonded = load_packing(path, comm)
             _progress(f"[packing]     {spec.n} disks from cache {path.name}  {_elapsed(t_all)}")
         else:
             _progress(f"[packing]     generating {spec.n} disks (LAMMPS, {comm.Get_size()} rank(s)) ...")
