@@ -33,13 +33,13 @@ from .errors import PackingError
 __all__ = ["LAYOUT", "check_layout", "phase_names_of", "check_box", "check_rows", "check_bonds",
            "check_duplicates", "agree", "one_line"]  # fmt: skip
 
-#: dataset -> (dtype kinds accepted, shape; None for the row count)
+#: dataset -> (dtype kinds accepted, shape; "N" disks, "M" bonds: any length)
 LAYOUT = {
-    "x": ("f", (None,)),
-    "y": ("f", (None,)),
-    "radius": ("f", (None,)),
-    "phase": ("iu", (None,)),
-    "bonds": ("iu", (None, 2)),
+    "x": ("f", ("N",)),
+    "y": ("f", ("N",)),
+    "radius": ("f", ("N",)),
+    "phase": ("iu", ("N",)),
+    "bonds": ("iu", ("M", 2)),
     "box": ("f", (4,)),
 }
 
@@ -85,12 +85,10 @@ def check_layout(g, where: str, *, version=None, units=None) -> tuple[int, int]:
         if ds.dtype.kind not in kinds:
             raise PackingError(f"{where}: dataset '{name}' holds {ds.dtype}, expected {_KINDS[kinds]}")
         if len(ds.shape) != len(shape) or any(
-            s is not None and s != d for s, d in zip(shape, ds.shape, strict=True)
+            isinstance(s, int) and s != d for s, d in zip(shape, ds.shape, strict=True)
         ):
-            want = tuple("N" if s is None else s for s in shape)
-            raise PackingError(
-                f"{where}: dataset '{name}' has shape {ds.shape}, expected {str(want).replace(chr(39), '')}"
-            )
+            want = str(shape).replace("'", "")
+            raise PackingError(f"{where}: dataset '{name}' has shape {ds.shape}, expected {want}")
     n = g["x"].shape[0]
     for name in ("y", "radius", "phase"):
         if g[name].shape[0] != n:

@@ -380,7 +380,8 @@ def _read_block(path: Path, group: str, where: str, rank: int, size: int):
             whole_file = group in ("/", "")
             version = g.attrs.get("format_version")
             if whole_file and version is None:
-                raise PackingError(f"{where}: attribute 'format_version' missing (not a toolkit packing)")
+                what = "not an rve-toolkit packing file"
+                raise PackingError(f"{where}: attribute 'format_version' missing ({what})")
             n, m = check_layout(g, where, version=version, units=g.attrs.get("units") if whole_file else None)
             names = phase_names_of(g, where)
             box = check_box(np.asarray(g["box"][()], float), where)
