@@ -329,18 +329,20 @@ def raise_together(error: BaseException | None, comm, root: int = 0) -> None:
     """Raise ``error`` (known on ``root`` only) on every rank; collective. Nothing without MPI.
 
     For rank-0 writers fed by every rank: rank 0 keeps receiving after a failure, then all ranks
-    stop here with the same message instead of the others waiting forever.
+    stop here with the same exception (class and message) instead of the others waiting forever.
+    The error is shared (:func:`toolkit.parallel.is_shared`). For errors any rank may hold, see
+    :func:`toolkit.parallel.agree`.
     """
+    from .parallel import _portable, mark_shared
+
     if size_of(comm) == 1:
         if error is not None:
             raise error
         return
-    message = comm.bcast(None if error is None else f"{type(error).__name__}: {error}", root=root)
-    if message is None:
+    shared = comm.bcast(None if error is None else _portable(error), root=root)
+    if shared is None:
         return
-    if error is not None:
-        raise error
-    raise OSError(f"rank {root} failed: {message}")
+    raise mark_shared(error if error is not None else shared)
 
 
 def _offsets(packing_or_offsets):

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import EngineError, InputError, ToolkitError, ToolkitWarning
-from .parallel import is_root, say
+from .parallel import abort_on_uncaught, is_root, report_error, say, under_mpi
 
 __all__ = ["main", "build_parser"]
 
@@ -555,16 +555,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     # the toolkit's own warnings (e.g. a phase with no pixels) are one-line messages for the user
     warnings.showwarning = _one_line_warning
     warnings.simplefilter("always", ToolkitWarning)
+    if under_mpi():  # an uncaught exception (a bug) on one rank must not leave the others waiting
+        abort_on_uncaught()
     try:
         return int(args.func(args) or 0)
-    except InputError as exc:
-        if is_root():
-            print(f"rve-toolkit {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except InputError as exc:  # under MPI, an error only this rank holds ends every rank
+        return report_error(f"rve-toolkit {args.command}: error: {exc}", exc, 2)
     except (EngineError, ToolkitError) as exc:
-        if is_root():
-            print(f"rve-toolkit {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
+        return report_error(f"rve-toolkit {args.command}: {type(exc).__name__}: {exc}", exc, 1)
     except KeyboardInterrupt:
         if is_root():
             print(f"rve-toolkit {args.command}: interrupted", file=sys.stderr)

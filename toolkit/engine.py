@@ -160,7 +160,13 @@ class Engine:
     def __enter__(self) -> Engine:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, kind, value, tb) -> None:
+        from .parallel import is_shared
+
+        if value is not None and self.size > 1 and not is_shared(value):
+            # an error of this rank alone (a LAMMPS Error::one): closing LAMMPS may wait for the
+            # other ranks, which are still inside a LAMMPS command; the CLI aborts every rank
+            return
         self.close()
 
     def close(self) -> None:
@@ -182,9 +188,15 @@ class Engine:
         try:
             self.lmp.command(line)
         except Exception as exc:
-            raise EngineError(
-                f"{where or self._where}: LAMMPS error in '{line}': {_lammps_message(exc)}"
-            ) from exc
+            error = EngineError(f"{where or self._where}: LAMMPS error in '{line}': {_lammps_message(exc)}")
+            if not isinstance(exc, load_lammps().MPIAbortException):
+                # LAMMPS's collective errors (Error::all) are raised by every rank at this command;
+                # an MPIAbortException (Error::one) is this rank's alone: not shared, so the CLI
+                # ends every rank (toolkit.parallel.report_error)
+                from .parallel import mark_shared
+
+                mark_shared(error)
+            raise error from exc
 
     def commands(self, lines: Iterable[str], *, where: str = "<commands>") -> None:
         """Run several commands in order."""

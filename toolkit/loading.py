@@ -102,6 +102,7 @@ from . import blocks, decks
 from .coefficients import BondStiffness, Coefficients
 from .errors import ConvergenceError, EngineError, InputError
 from .packing_store import Packing, bond_pair_types, write_data
+from .parallel import is_shared
 from .stress import CASES, EffectiveTensor, LoadRun, average_stress, stiffness_from_cases, tension_positive
 
 __all__ = [
@@ -722,16 +723,8 @@ def _strains(protocol: LoadProtocol) -> tuple[float, ...]:
 
 
 def _agree(error: BaseException | None, comm, what: str) -> None:
-    """Raise ``error`` of rank 0 on every rank (the others raise an InputError quoting it)."""
-    if blocks.size_of(comm) == 1:
-        if error is not None:
-            raise error
-        return
-    message = comm.bcast(None if error is None else f"{type(error).__name__}: {error}", root=0)
-    if error is not None:
-        raise error
-    if message is not None:
-        raise InputError(f"rank 0 failed to {what}: {message}")
+    """Raise ``error`` of rank 0 (failing to ``what``) on every rank: same class and message."""
+    blocks.raise_together(error, comm)
 
 
 def write_run_folder(
@@ -1124,10 +1117,15 @@ def effective_tensor(
                     )
                     if progress is not None:
                         progress(run, len(runs), total)
-    finally:
-        comm.Barrier()
-        if temporary and comm.Get_rank() == 0:
+    except BaseException as exc:
+        if is_shared(exc):  # every rank is here: none still reads the folder
+            comm.Barrier()
+        if temporary and comm.Get_rank() == 0:  # an error of one rank: no collective (see parallel)
             shutil.rmtree(folder, ignore_errors=True)
+        raise
+    comm.Barrier()
+    if temporary and comm.Get_rank() == 0:
+        shutil.rmtree(folder, ignore_errors=True)
     plus = {r.case: r.stress for r in runs if r.strain > 0}
     minus = {r.case: r.stress for r in runs if r.strain < 0} if protocol.central else None
     if set(cases) != set(CASES):

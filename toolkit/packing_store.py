@@ -319,18 +319,12 @@ def load_packing(path: str | os.PathLike, comm=None, *, group: str = "/") -> Pac
     InputError
         Missing file, not HDF5, or a dataset missing (message names the file and dataset).
     """
-    import h5py
-
-    from . import blocks
+    from . import blocks, parallel
 
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: packing file not found")
-    try:
-        h5 = h5py.File(path, "r")
-    except OSError as exc:
-        raise InputError(f"{path}: not an HDF5 packing file ({exc})") from None
-    with h5:
+    with parallel.together(comm):  # every rank opens the file: all fail, or none
+        h5 = _open_h5(path)
+    with parallel.together(comm), h5:  # each rank reads (and checks) its own block
         if group not in h5:
             raise InputError(f"{path}: no packing group '{group}'")
         g = h5[group]
@@ -342,12 +336,14 @@ def load_packing(path: str | os.PathLike, comm=None, *, group: str = "/") -> Pac
         box = tuple(float(v) for v in g["box"][()])
         names = tuple(json.loads(g.attrs.get("phase_names", "[]")))
         if blocks.size_of(comm) == 1:
+            bonds = g["bonds"][()]
+            check_bonds(bonds, len(g["x"]), where=f"{path}: dataset 'bonds'")
             return Packing(
                 x=g["x"][()],
                 y=g["y"][()],
                 radius=g["radius"][()],
                 box=box,
-                bonds=g["bonds"][()],
+                bonds=bonds,
                 phase=g["phase"][()],
                 phase_names=names,
                 meta=meta,
@@ -357,9 +353,35 @@ def load_packing(path: str | os.PathLike, comm=None, *, group: str = "/") -> Pac
         lo, hi = rows[rank], rows[rank + 1]
         share = blocks.block_offsets(len(g["bonds"]), size)
         bonds = g["bonds"][share[rank] : share[rank + 1]].reshape(-1, 2)
+        check_bonds(bonds, len(g["x"]), where=f"{path}: dataset 'bonds'", first_row=share[rank])
         x, y, r, ph = (g[name][lo:hi] for name in ("x", "y", "radius", "phase"))
     (bonds,) = blocks.route(comm, blocks.owner_of(bonds[:, 0], rows), bonds)
     return blocks.make_part(comm, x, y, r, bonds.reshape(-1, 2), box, phase=ph, phase_names=names, meta=meta)
+
+
+def _open_h5(path: Path):
+    import h5py
+
+    if not path.exists():
+        raise InputError(f"{path}: packing file not found")
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        raise InputError(f"{path}: not an HDF5 packing file ({exc})") from None
+
+
+def check_bonds(bonds: np.ndarray, n: int, *, where: str, first_row: int = 0) -> None:
+    """Raise InputError naming ``where`` and the first row of ``bonds`` with an index outside 0..n-1.
+
+    ``first_row`` is the row of ``bonds[0]`` in the whole dataset (a rank's share of it).
+    """
+    bonds = np.asarray(bonds).reshape(-1, 2)
+    bad = np.flatnonzero(((bonds < 0) | (bonds >= n)).any(axis=1))
+    if len(bad):
+        i, j = (int(v) for v in bonds[bad[0]])
+        raise InputError(
+            f"{where}: row {first_row + int(bad[0])} = ({i}, {j}) indexes a disk outside 0..{n - 1}"
+        )
 
 
 def _attr(value):
