@@ -54,9 +54,18 @@ def cli_subprocess(tmp_path):
 
 
 def run_mpi_script(
-    text: str, folder: Path, ranks: int = 2, timeout: float = 600, args: tuple | list = ()
+    text: str,
+    folder: Path,
+    ranks: int = 2,
+    timeout: float = 600,
+    args: tuple | list = (),
+    check: bool = True,
 ) -> subprocess.CompletedProcess:
-    """Run the Python source ``text`` under ``mpirun -np ranks`` in ``folder``; fail with its stderr."""
+    """Run the Python source ``text`` under ``mpirun -np ranks`` in ``folder``; fail with its stderr.
+
+    ``check=False``: return the finished process whatever its exit status (a hang still fails:
+    ``subprocess.TimeoutExpired`` after ``timeout`` seconds).
+    """
     script = folder / "mpi_script.py"
     script.write_text(text)
     mpirun = mpirun_path()
@@ -71,7 +80,7 @@ def run_mpi_script(
         cwd=folder,
         env=env,
     )
-    if proc.returncode != 0:
+    if check and proc.returncode != 0:
         pytest.fail(
             f"mpirun -np {ranks} failed ({proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
         )

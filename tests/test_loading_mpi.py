@@ -156,11 +156,10 @@ def test_distributed_loading_equals_the_whole_packing(tmp_path, random_file, ser
         serial["folder"] / "run" / "packing.data"
     ).read_bytes()
     assert not [f for f in tmp_path.iterdir() if f.name.startswith(".")]
-    # rank 0's own error there, an error quoting it on the other ranks
+    # rank 0's own error there, the same exception (class and message) on the other ranks
     assert out["errors"][0][0] in ("FileNotFoundError", "OSError")
-    assert all(e[0] == "OSError" for e in out["errors"][1:])
     assert out["errors"][0][1] in ("NotADirectoryError", "FileExistsError")
-    assert all(e[1] == "InputError" for e in out["errors"][1:])
+    assert all(e == out["errors"][0] for e in out["errors"][1:])
     assert out["n_bonds"] == len(jittered_lattice().bonds)
     C, ref = np.asarray(out["C"]), serial["C"]
     assert np.abs(C - ref).max() / np.abs(ref).max() < LoadProtocol().tol

@@ -385,22 +385,32 @@ def calibration_table(
 ) -> tuple[CalibrationTable, bool]:
     """The table for ``spec`` from the cache, or measured and cached. Returns (table, from_cache)."""
     from .engine import mpi_comm
+    from .parallel import root_only
 
     comm = comm if comm is not None else mpi_comm()
     key = table_key(spec, protocol=protocol, **grid)
     path = _cache_file(key, cache or cache_dir())
-    if path.exists():
-        try:
-            table = load_table(path)
-            if table.key == json.loads(json.dumps(key, sort_keys=True)):
-                return table, True
-        except (OSError, KeyError, ValueError):
-            log.warning("calibration cache %s unreadable; measuring again", path)
+
+    def cached():
+        if path.exists():
+            try:
+                table = load_table(path)
+                if table.key == json.loads(json.dumps(key, sort_keys=True)):
+                    return table
+            except (OSError, KeyError, ValueError):
+                log.warning("calibration cache %s unreadable; measuring again", path)
+        return None
+
+    table = root_only(cached, comm)  # one reader: every rank measures, or none
+    if table is not None:
+        return table, True
     table = measure_table(spec, protocol=protocol, comm=comm, **grid)
-    if comm.Get_rank() == 0:
+
+    def save() -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         save_table(path, table)
-    comm.Barrier()
+
+    root_only(save, comm)  # an error on rank 0 is raised on every rank
     return table, False
 
 

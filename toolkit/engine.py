@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 import logging
 import os
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -228,11 +229,15 @@ class Engine:
 
 def _lammps_message(exc: BaseException) -> str:
     """LAMMPS's own error text on one line, without the source location suffix."""
-    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    raw = str(getattr(exc, "message", None) or exc).strip()  # MPIAbortException keeps .message
+    text = raw.splitlines()[0] if raw else type(exc).__name__
     if text.startswith("ERROR: "):
         text = text[len("ERROR: ") :]
-    if text.endswith(")") and " (src/" in text:
-        text = text[: text.rindex(" (src/")]
+    one = re.match(r"ERROR on proc (\d+): (.*)$", text)  # Error::one: raised on that rank only
+    if one:
+        text = f"{one.group(2)} [LAMMPS rank {one.group(1)}]"
+    if " (src/" in text:
+        text = re.sub(r" \(src/[^)]*\)", "", text)
     return text
 
 

@@ -30,7 +30,7 @@ from . import elastic
 from .analytic import analytic_estimates
 from .case import Case
 from .errors import ConvergenceError, EngineError, InputError, ToolkitError
-from .parallel import root_only, say
+from .parallel import root_only, say, together
 
 __all__ = ["RunResult", "run_case", "write_outputs", "next_run_dir", "packing_cache_path"]
 
@@ -282,7 +282,8 @@ def run_case(
     spec = case.packing_spec(particles=particles, seed=seed)
     ident = ckpt.identity(case, pmap, spec, protocol, ranks=comm.Get_size())
     if previous is not None:
-        ckpt.verify(previous.identity, ident, ckpt_path)  # same data on every rank: all raise or none
+        with together(comm):  # same data on every rank: all raise or none, and rank 0 reports it
+            ckpt.verify(previous.identity, ident, ckpt_path)
         if previous.identity.get("ranks") != ident["ranks"]:
             log.info("resuming a %s-rank run on %s ranks", previous.identity.get("ranks"), ident["ranks"])
         state = previous

@@ -424,10 +424,11 @@ def _fullfield_reference(case: Case, comm, report) -> dict:
     """FFT stiffness of the case's image with its target moduli (rank 0 computes, all ranks get it)."""
     from .api import case_phase_map
     from .fullfield import fullfield_phase_map
+    from .parallel import root_only
 
     pmap = case_phase_map(case)  # collective: rank 0 reads the image and broadcasts it
-    d = None
-    if comm.Get_rank() == 0:
+
+    def compute() -> dict:
         t0 = time.perf_counter()
         bulk, shear = case.moduli_2d()
         result = fullfield_phase_map(pmap, bulk, shear, plane=case.plane)  # as run_case computes it
@@ -437,7 +438,9 @@ def _fullfield_reference(case: Case, comm, report) -> dict:
             f"[study]       FFT reference of the {d['shape'][1]} x {d['shape'][0]} image: "
             f"{time.perf_counter() - t0:.1f} s"
         )
-    return comm.bcast(d, root=0)
+        return d
+
+    return root_only(compute, comm)  # an error on rank 0 is raised on every rank
 
 
 def _versions(toolkit_version: str) -> dict:
