@@ -191,7 +191,9 @@ def agree(problem, comm=None) -> None:
     found = [problem] if size_of(comm) == 1 else comm.allgather(problem)
     found = [p for p in found if p is not None]
     if found:
-        raise PackingError(min(found)[2])
+        from .parallel import mark_shared
+
+        raise mark_shared(PackingError(min(found)[2]))  # every rank holds it: rank 0 reports it
 
 
 def _phase_rule(n_names: int) -> str:

@@ -401,6 +401,7 @@ def _read_block(path: Path, group: str, where: str, rank: int, size: int):
     return n, lo, x, y, r, ph, share[rank], bonds, box, names, meta
 
 
+
 def _attr(value):
     if isinstance(value, bytes):
         value = value.decode()
