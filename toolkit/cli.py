@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import shlex
 import sys
 import warnings
 from collections.abc import Sequence
@@ -215,8 +216,8 @@ def cmd_run(args) -> int:
         previous = [n for n in ("results.json", CHECKPOINT_FILE) if (out_dir / n).exists()]
         if previous and not args.overwrite:
             raise InputError(
-                f"{out_dir}: holds a previous run ({previous[0]}); use --resume {out_dir}, another --out, "
-                f"or --overwrite"
+                f"{out_dir}: holds a previous run ({previous[0]}); use --resume {shlex.quote(str(out_dir))}, "
+                "another --out, or --overwrite"
             )
         if previous and is_root():  # no stale results beside the new run's checkpoint
             for name in ("results.json", "report.md"):
@@ -225,7 +226,7 @@ def cmd_run(args) -> int:
         out_dir = next_run_dir(case.output_dir) if is_root() else None
         out_dir = Path(comm.bcast(str(out_dir) if out_dir else None, root=0))
     store = out_dir / CHECKPOINT_FILE
-    again = f"rve-toolkit run {args.case} --resume {out_dir}"
+    again = shlex.join(["rve-toolkit", "run", str(args.case), "--resume", str(out_dir)])  # to copy: quoted
 
     def report_interrupt() -> None:
         if is_root():

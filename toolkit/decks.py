@@ -13,8 +13,17 @@ the files run standalone with the wheel's ``lmp``::
 
     lmp -in load.lmp -var data packing.data -var system system.lmp -var case exx -var strain 1e-4
 
+The file names in the decks are relative to the deck's folder (the run folder, where
+:func:`toolkit.loading.write_run_folder` writes them all, and where
+:meth:`toolkit.engine.Engine.run_deck` runs a deck), so no user path is ever written into a
+deck and a run folder whose path has spaces or non-ASCII characters works (see
+:mod:`toolkit.engine` for why quoting cannot carry such a path through LAMMPS). Standalone, run
+the decks in their folder too (``run_lmp.sh`` does): a file name given with ``-var`` must be one
+word.
+
 :func:`render_deck` returns a template with chosen defaults filled in (``-var`` still overrides
-them). What depends on the packing and the coefficients goes into the include file written by
+them); a default must be one printable ASCII word (:func:`toolkit.engine.word_problem`). What
+depends on the packing and the coefficients goes into the include file written by
 :func:`render_system`: the pair style, bond style and one ``bond_coeff`` per bond type, masses
 (density scaling), time step, damping, and the force and energy scales of the stop criterion.
 
@@ -41,6 +50,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .coefficients import BondStiffness
+from .engine import word_problem
 from .errors import InputError
 
 __all__ = [
@@ -102,7 +112,8 @@ def render_deck(template: str | Path, **values) -> str:
     Raises
     ------
     InputError
-        A name in ``values`` is not an index variable of the template, or a value has a space.
+        A name in ``values`` is not an index variable of the template, or a value is not one
+        printable ASCII word (a space, a quote, ``#`` or a non-ASCII character).
     """
     path = Path(template) if isinstance(template, Path) or "/" in str(template) else template_path(template)
     text = path.read_text()
@@ -110,8 +121,9 @@ def render_deck(template: str | Path, **values) -> str:
     for name, value in values.items():
         if name not in known:
             raise InputError(f"{path.name}: no index variable '{name}' (have: {', '.join(known)})")
-        if not _format(value) or any(c.isspace() for c in _format(value)):
-            raise InputError(f"{path.name}: variable {name}={value!r} must be one word")
+        problem = word_problem(_format(value))
+        if problem:
+            raise InputError(f"{path.name}: variable {name}={value!r} {problem}: it must be one ASCII word")
     lines = []
     for line in text.splitlines(keepends=True):
         m = _INDEX.match(line.strip())
@@ -228,7 +240,7 @@ def render_system(s: SystemSettings) -> str:
                 kr = s.bond_types[k].Kr
                 out.append(
                     f"pair_coeff      {a + 1} {b + 1} hooke {_num(kr)} 0.0"
-                    f" tangential linear_nohistory 0.0 0.0  # {labels[a]}-{labels[b]}"
+                    f" tangential linear_nohistory 0.0 0.0  # {_comment(labels[a])}-{_comment(labels[b])}"
                 )
                 k += 1
     else:
@@ -245,11 +257,11 @@ def render_system(s: SystemSettings) -> str:
         "#               type Kr Ks Kt Kb Fcr Fcs Tct Tcb g_n g_s g_r g_t",
     ]
     for t, (k, label) in enumerate(zip(s.bond_types, s.bond_labels, strict=True), start=1):
-        out.append(bond_coeff_line(t, k) + f"  # {label}")
+        out.append(bond_coeff_line(t, k) + f"  # {_comment(label)}")
     labels = list(s.atom_labels) or [str(t) for t in range(1, n_types + 1)]
     out += ["", "# density scaling: one mass per disk of a phase (the answer is static; see toolkit.loading)"]
     for t, m in enumerate(s.masses, start=1):
-        out.append(f"set             type {t} mass {_num(m)}  # {labels[t - 1]}")
+        out.append(f"set             type {t} mass {_num(m)}  # {_comment(labels[t - 1])}")
     out += [
         f"timestep        {_num(s.timestep)}",
         "",
@@ -272,6 +284,20 @@ def render_system(s: SystemSettings) -> str:
         "",
     ]
     return "\n".join(out)
+
+
+def _comment(text: str) -> str:
+    """``text`` safe at the end of a LAMMPS comment: printable ASCII, no ``&``.
+
+    A phase name is free text. In a deck, a newline in it would end the comment and make the rest
+    a command, a trailing ``&`` would join the next line to the comment (LAMMPS joins lines before
+    it strips comments) and LAMMPS rewrites non-ASCII characters: those are written as Python
+    escapes (``\\n``, ``\\xfc``, ``\\x26``), everything else as it is.
+    """
+    return "".join(
+        c if c.isascii() and c.isprintable() and c != "&" else ascii(c)[1:-1].replace("&", "\\x26")
+        for c in text
+    )
 
 
 def _per_type(values: Sequence[float]) -> str:

@@ -14,18 +14,33 @@ at a time, so a LAMMPS error becomes an :class:`~toolkit.errors.EngineError` tha
 the line number and the line that failed, with LAMMPS's own message.
 
 Every MPI rank runs the same driver and the same commands; LAMMPS distributes the atoms.
+
+File names
+----------
+No path of the user's ever enters a LAMMPS command. :meth:`Engine.run_deck` runs a deck with
+the deck's folder as working directory, as ``cd FOLDER && lmp -in deck`` (the run folder's
+``run_lmp.sh``) does, and the decks name their files relative to it (``read_data ${data}`` with
+``data = packing.data``). Quoting cannot make an arbitrary path safe, measured with LAMMPS
+2025.7.22: ``${data}`` splits at spaces after substitution; ``read_data "${data}"`` is not
+substituted at all (LAMMPS leaves ``$`` inside quotes alone; only commands such as ``include``
+and ``print`` substitute their quoted argument themselves); and LAMMPS rewrites the non-ASCII
+characters of an input line to ASCII look-alikes (``utils::utf8_subst``: ``ü`` comes out as a
+stray byte), so ``read_data "/my run ü/packing.data"`` names a file that does not exist.
+Values of ``-var`` variables given to :meth:`Engine.run_deck` must therefore be one printable
+ASCII word (:func:`word_problem`); it refuses anything else.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import EngineError
+from .errors import EngineError, InputError
 
 __all__ = [
     "REQUIRED_STYLES",
@@ -36,6 +51,8 @@ __all__ = [
     "load_lammps",
     "mpi_comm",
     "versions",
+    "word_problem",
+    "working_directory",
 ]
 
 log = logging.getLogger(__name__)
@@ -89,31 +106,81 @@ def mpi_comm():
 
 
 def deck_lines(text: str) -> list[tuple[int, str]]:
-    """Split a LAMMPS deck into (line number, command) pairs.
+    """Split a LAMMPS deck into (line number, command) pairs, as LAMMPS reads a file.
 
-    Comments (``#`` outside quotes) and blank lines are dropped; a trailing ``&`` joins the next
-    line, as LAMMPS does. The line number is that of the command's first line (1-based).
+    A line whose last printable character is ``&`` continues on the next one, even when the ``&``
+    ends a comment (LAMMPS joins lines before it strips comments: ``a # note &`` swallows the next
+    line); comments (``#`` outside quotes) and blank lines are then dropped. The line number is
+    that of the command's first line (1-based).
     """
     out: list[tuple[int, str]] = []
     pending: list[str] = []
     start = 0
     for number, raw in enumerate(text.splitlines(), start=1):
-        line = _strip_comment(raw).rstrip()
+        line = raw.rstrip()
         if not pending:
             start = number
         if line.endswith("&"):
             pending.append(line[:-1])
             continue
         pending.append(line)
-        command = " ".join(part.strip() for part in pending).strip()
+        command = _strip_comment(" ".join(part.strip() for part in pending)).strip()
         pending = []
         if command:
             out.append((start, command))
     if pending:
-        command = " ".join(part.strip() for part in pending).strip()
+        command = _strip_comment(" ".join(part.strip() for part in pending)).strip()
         if command:
             out.append((start, command))
     return out
+
+
+def word_problem(value: object) -> str | None:
+    """Why ``value`` cannot be one argument of a LAMMPS command as it is, or None if it can.
+
+    One printable ASCII word: LAMMPS splits at white space, ends the line at ``#``, takes quotes
+    as delimiters and rewrites non-ASCII characters (see the module notes).
+    """
+    text = str(value)
+    if not text:
+        return "is empty"
+    if any(c.isspace() for c in text):
+        return "has white space"
+    if not (text.isascii() and text.isprintable()):
+        return "has a non-ASCII or non-printable character"
+    bad = sorted(set(text) & set("\"'#"))
+    if bad:
+        return f"has {bad[0]!r}"
+    return None
+
+
+@contextlib.contextmanager
+def working_directory(folder: str | os.PathLike) -> Iterator[Path]:
+    """Change the process's working directory to ``folder`` for the block, then back.
+
+    The way back is kept as an open descriptor of the current directory, so it works even when that
+    directory was renamed meanwhile. The working directory is process-wide: nothing else in the
+    toolkit runs while a deck does (one thread; every MPI rank changes its own process's).
+
+    Raises
+    ------
+    InputError
+        ``folder`` cannot be entered (the message names it and why).
+    """
+
+    flags = getattr(os, "O_PATH", os.O_RDONLY) | getattr(os, "O_DIRECTORY", 0)
+    back = os.open(".", flags)
+    try:
+        try:
+            os.chdir(folder)
+        except OSError as exc:
+            raise InputError(f"{folder}: cannot run a deck in this folder ({exc.strerror})") from exc
+        try:
+            yield Path(folder)
+        finally:
+            os.fchdir(back)
+    finally:
+        os.close(back)
 
 
 def _strip_comment(line: str) -> str:
@@ -192,16 +259,37 @@ class Engine:
             self.command(line, where=where)
 
     def run_deck(self, deck: str | os.PathLike, *, variables: dict[str, object] | None = None) -> None:
-        """Run a deck file line by line after defining ``variables`` (as ``-var`` would).
+        """Run a deck file line by line in its own folder after defining ``variables`` (as ``-var``).
 
-        Index-style variables are defined first, so the deck's own ``variable ... index ...``
-        defaults are overridden exactly as with ``lmp -in deck -var name value``.
+        What ``cd DECK_FOLDER && lmp -in DECK -var NAME VALUE ...`` does: index-style variables are
+        defined first, so the deck's own ``variable ... index ...`` defaults are overridden exactly
+        as with ``-var``, and the file names in the deck (``read_data``, ``include``...) are
+        relative to the deck's folder (the working directory while the deck runs, see the module
+        notes), so a folder with spaces or non-ASCII characters never enters a LAMMPS command.
+
+        Raises
+        ------
+        InputError
+            A value in ``variables`` is not one printable ASCII word (:func:`word_problem`): pass
+            file names relative to the deck's folder.
+        EngineError
+            LAMMPS failed on a line (the message names the deck, the line number and the line).
         """
         path = Path(deck)
-        for name, value in (variables or {}).items():
-            self.command(f"variable {name} index {value}", where=f"{path.name} (-var {name})")
-        for number, line in deck_lines(path.read_text()):
-            self.command(line, where=f"{path.name}:{number}")
+        values = {name: str(value) for name, value in (variables or {}).items()}
+        for name, value in values.items():
+            problem = word_problem(value)
+            if problem:
+                raise InputError(
+                    f"{path.name}: -var {name}={value!r} {problem}; LAMMPS takes one printable ASCII word "
+                    "(name files relative to the deck's folder)"
+                )
+        text = path.read_text()
+        with working_directory(path.parent):
+            for name, value in values.items():
+                self.command(f"variable {name} index {value}", where=f"{path.name} (-var {name})")
+            for number, line in deck_lines(text):
+                self.command(line, where=f"{path.name}:{number}")
 
     # -- queries ---------------------------------------------------------------------------
     def has_style(self, category: str, name: str) -> bool:

@@ -89,6 +89,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shlex
 import shutil
 import tempfile
 import time
@@ -797,7 +798,10 @@ def _write_decks(folder: Path, settings, protocol: LoadProtocol) -> None:
     for case in CASES:
         for e in _strains(protocol):
             lines.append(
-                f"lmp -in load.lmp -var case {case} -var strain {e:.17g} -log log.{case}{e:+.0e}.lammps"
+                shlex.join(
+                    ["lmp", "-in", "load.lmp", "-var", "case", case, "-var", "strain", f"{e:.17g}"]
+                    + ["-log", f"log.{case}{e:+.0e}.lammps"]
+                )
             )
     (folder / "run_lmp.sh").write_text("\n".join(lines) + "\n")
 
@@ -808,22 +812,16 @@ def _write_decks(folder: Path, settings, protocol: LoadProtocol) -> None:
 def setup_engine(engine, folder: str | os.PathLike) -> float:
     """Run ``load.lmp`` of ``folder`` in ``engine`` without its relaxation: packing, reference, fixes.
 
+    The deck runs in ``folder`` and reads its files by their names there, so a folder whose path has
+    spaces or non-ASCII characters works (no path enters a LAMMPS command; see :mod:`toolkit.engine`).
     Returns the wall time, s. All ranks of the engine call it.
     """
     folder = Path(folder)
     engine.comm.Barrier()
     t0 = time.perf_counter()
-    engine.run_deck(
-        folder / "load.lmp",
-        variables={
-            "data": folder / "packing.data",
-            "system": folder / "system.lmp",
-            "stage_file": folder / "relax_stage.lmp",
-            "start_file": folder / "relax_start.lmp",
-            "finish_file": folder / "relax_finish.lmp",
-            "relax": "no",
-        },
-    )
+    # the deck's own file names (packing.data, system.lmp, relax_*.lmp), relative to the folder it
+    # runs in: ``cd FOLDER && lmp -in load.lmp -var relax no`` (see toolkit.engine, file names)
+    engine.run_deck(folder / "load.lmp", variables={"relax": "no"})
     engine.comm.Barrier()
     return time.perf_counter() - t0
 
