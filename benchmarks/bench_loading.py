@@ -111,11 +111,9 @@ def run_naive(
     t0 = time.perf_counter()
     for j, case in enumerate(CASES):
         with Engine(comm=comm) as eng:
-            eng.run_deck(
+            eng.run_deck(  # in its folder: packing.data and system.lmp by the deck's own names
                 folder / "load_ramp.lmp",
                 variables={
-                    "data": folder / "packing.data",
-                    "system": folder / "system.lmp",
                     "case": case,
                     "strain": repr(strain),
                     "ramp": ramp,

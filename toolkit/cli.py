@@ -226,12 +226,13 @@ def cmd_run(args) -> int:
         out_dir = next_run_dir(case.output_dir) if is_root() else None
         out_dir = Path(comm.bcast(str(out_dir) if out_dir else None, root=0))
     store = out_dir / CHECKPOINT_FILE
+    found = store.absolute()  # checked in the SIGINT handler, which may run while a deck runs in its folder
     again = shlex.join(["rve-toolkit", "run", str(args.case), "--resume", str(out_dir)])  # to copy: quoted
 
     def report_interrupt() -> None:
         if is_root():
             kept = "nothing completed yet"
-            if store.exists():
+            if found.exists():
                 kept = f"completed stages are in {store}; continue with: {again}"
             print(f"rve-toolkit run: interrupted; {kept}", file=sys.stderr, flush=True)
 

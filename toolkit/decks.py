@@ -123,7 +123,9 @@ def render_deck(template: str | Path, **values) -> str:
             raise InputError(f"{path.name}: no index variable '{name}' (have: {', '.join(known)})")
         problem = word_problem(_format(value))
         if problem:
-            raise InputError(f"{path.name}: variable {name}={value!r} {problem}: it must be one ASCII word")
+            raise InputError(
+                f"{path.name}: variable {name}={value!r} must be one word of printable ASCII ({problem})"
+            )
     lines = []
     for line in text.splitlines(keepends=True):
         m = _INDEX.match(line.strip())

@@ -160,7 +160,9 @@ def working_directory(folder: str | os.PathLike) -> Iterator[Path]:
 
     The way back is kept as an open descriptor of the current directory, so it works even when that
     directory was renamed meanwhile. The working directory is process-wide: nothing else in the
-    toolkit runs while a deck does (one thread; every MPI rank changes its own process's).
+    toolkit runs while a deck does (one thread; every MPI rank changes its own process's), except
+    a signal handler, which runs between two LAMMPS commands: it must not use relative paths
+    (``rve-toolkit run``'s Ctrl-C handler under MPI resolves its checkpoint path beforehand).
 
     Raises
     ------
@@ -281,8 +283,8 @@ class Engine:
             problem = word_problem(value)
             if problem:
                 raise InputError(
-                    f"{path.name}: -var {name}={value!r} {problem}; LAMMPS takes one printable ASCII word "
-                    "(name files relative to the deck's folder)"
+                    f"{path.name}: -var {name}={value!r} must be one word of printable ASCII ({problem}); "
+                    "name files relative to the deck's folder"
                 )
         text = path.read_text()
         with working_directory(path.parent):
