@@ -185,6 +185,22 @@ def test_run_deck_reads_its_files_from_its_own_hostile_folder_and_restores_the_c
 
 
 @pytest.mark.lammps
+def test_lammps_cannot_take_such_a_path_through_a_command(tmp_path):
+    """Why no path enters a command (toolkit.engine notes), pinned on the wheel: a quoted ``${data}``
+    is not substituted, and a quoted literal path with a non-ASCII character is rewritten."""
+    folder = tmp_path / "ü"
+    folder.mkdir()
+    (folder / "inc.lmp").write_text("variable seen equal 1\n")
+    with engine.Engine() as lmp:
+        lmp.command("variable data index packing.data")
+        with pytest.raises(engine.EngineError, match=r"Cannot open file \$\{data\}"):
+            lmp.command('read_data "${data}"')
+        with pytest.raises(engine.EngineError):
+            lmp.command(f'include "{folder / "inc.lmp"}"')
+        assert "seen" not in set(lmp.lmp.available_ids("variable"))
+
+
+@pytest.mark.lammps
 def test_lammps_joins_a_commented_continuation_like_deck_lines(tmp_path):
     """The fact deck_lines follows, measured on LAMMPS itself (its own include of a file)."""
     (tmp_path / "c.lmp").write_text("variable a equal 1 # note &\nvariable b equal 2\nvariable c equal 3\n")
