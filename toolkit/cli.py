@@ -248,7 +248,7 @@ def cmd_run(args) -> int:
         if previous and not args.overwrite:
             raise InputError(
                 f"{out_dir}: holds a previous run ({previous[0]}); use --resume {shlex.quote(str(out_dir))}, "
-                f"another --out, or --overwrite"
+                "another --out, or --overwrite"
             )
     else:
         out_dir = next_run_dir(case.output_dir) if is_root() else None
@@ -257,12 +257,13 @@ def cmd_run(args) -> int:
     # the new run's first stage is done (run_case replaces it then)
     _destination(args, out_dir, [] if resume else RUN_OUTPUTS, inputs=_case_inputs(case), comm=comm)
     store = out_dir / CHECKPOINT_FILE
-    again = shlex.join(["rve-toolkit", "run", str(args.case), "--resume", str(out_dir)])
+    found = store.absolute()  # checked in the SIGINT handler, which may run while a deck runs in its folder
+    again = shlex.join(["rve-toolkit", "run", str(args.case), "--resume", str(out_dir)])  # to copy: quoted
 
     def report_interrupt() -> None:
         if is_root():
             kept = "nothing completed yet"
-            if store.exists():
+            if found.exists():
                 kept = f"completed stages are in {store}; continue with: {again}"
             print(f"rve-toolkit run: interrupted; {kept}", file=sys.stderr, flush=True)
 
