@@ -286,7 +286,7 @@ def test_node_shear_rule(quarters, expected):
         ([[0.0, 1.0]], [1.0, 2.0], [1.0, 1.0], {}, r"labels: dtype float64 must be an integer"),
         ([0, 1], [1.0, 2.0], [1.0, 1.0], {}, r"labels: shape \(2,\) must be a non-empty \(Ny, Nx\)"),
         ([[0, 1]], [[1.0, 2.0]], [1.0, 1.0], {}, r"bulk: shape \(1, 2\) must be \(n_phases,\)"),
-        ([[0, 1]], [1.0, 2.0], [1.0, 1.0], {"tol": 0.0}, r"tol=0.0 must be a number in \(0, 1\)"),
+        ([[0, 1]], [1.0, 2.0], [1.0, 1.0], {"tol": 0.0}, r"tol=0.0 must be a number in \[1e-14, 1\)"),
         ([[0, 1]], [1.0, 2.0], [1.0, 1.0], {"maxiter": 0}, r"maxiter=0 must be a positive integer"),
         ([[0, 1]], [1.0, 2.0], [1.0, 1.0], {"refine": 0}, r"refine=0 must be a positive integer"),
         ([[0, 1]], [1.0, 2.0], [1.0, 1.0], {"pixel_size": (1.0, -1.0)}, r"pixel_size: \(1.0, -1.0\)"),

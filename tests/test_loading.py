@@ -51,11 +51,11 @@ def coeffs1k(pack1k):
 
 
 def test_protocol_validation_names_the_parameter():
-    with pytest.raises(InputError, match="strain=0 must be > 0"):
+    with pytest.raises(InputError, match=r"strain=0 must be a finite number in \[1e-07, 0.01\]"):
         LoadProtocol(strain=0)
-    with pytest.raises(InputError, match="dt_safety=1.2 must be < 1"):
+    with pytest.raises(InputError, match=r"dt_safety=1.2 must be a finite number in \(0, 1\)"):
         LoadProtocol(dt_safety=1.2)
-    with pytest.raises(InputError, match="damping=1.5 must be in"):
+    with pytest.raises(InputError, match=r"damping=1.5 must be a finite number in \[0, 1\)"):
         LoadProtocol(damping=1.5)
     with pytest.raises(InputError, match="max_steps=40 must be >= 6 \\* check = 60"):
         LoadProtocol(max_steps=40)
@@ -448,4 +448,4 @@ def test_cli_load_bad_coarse_spacing_is_a_one_line_input_error(tmp_path, cli):
     code, out, err = cli("load", tmp_path / "lattice.h5", "--coefficients", coeffs, "--coarse", "0.5")
     assert code == 2
     last = err.strip().splitlines()[-1]
-    assert last.startswith("rve-toolkit load: error: protocol: coarse=0.5 must be 0 (off) or a grid spacing")
+    assert last.startswith("rve-toolkit load: error: --coarse=0.5 must be 0 (off) or a finite grid spacing")

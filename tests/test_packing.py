@@ -231,12 +231,14 @@ def test_pores_everywhere_is_an_error(pack2k):
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"n": 49}, "particles=49 must be an integer >= 50"),
-        ({"size_ratio": 0.9}, "size_ratio=0.9 must be >= 1"),
-        ({"fraction": 0.5}, r"fraction=0.5 must be in \(0.5, 0.9\]"),
-        ({"fraction": 0.95}, r"fraction=0.95 must be in \(0.5, 0.9\]"),
+        ({"n": 49}, r"particles=49 must be an integer in \[50, 2147483647\]"),
+        ({"size_ratio": 0.9}, r"size_ratio=0.9 must be a finite number in \[1, 10\]"),
+        ({"fraction": 0.5}, r"fraction=0.5 must be a finite number in \(0.5, 0.9\]"),
+        ({"fraction": 0.95}, r"fraction=0.95 must be a finite number in \(0.5, 0.9\]"),
         ({"n": 50, "size": (1.0, 0.01)}, "is larger than the domain"),
-        ({"size": (0.0, 1.0)}, "sample size"),
+        ({"size": (0.0, 1.0)}, "size=.* must be two positive lengths"),
+        ({"ftol": 0.0}, r"ftol=0.0 must be a finite number in \[1e-10, target_overlap=0.0005\)"),
+        ({"seed": 0}, r"seed=0 must be an integer in \[1, 2147483647\]"),
     ],
 )
 def test_bad_spec(kwargs, message):

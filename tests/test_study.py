@@ -221,15 +221,15 @@ def test_one_seed_has_zero_spread_and_a_looser_tolerance_stops_earlier(study):
 @pytest.mark.parametrize(
     ("option", "value", "message"),
     [
-        ("--particles", "40", "--particles: 40 must be an integer number of disks >= 50"),
+        ("--particles", "40", "--particles=40 must be an integer in [50, 2147483647]"),
         ("--particles", "300,abc", "--particles=300,abc: 'abc' is not an integer"),
         ("--particles", "300.5", "'300.5' is not an integer"),
         ("--particles", "300,", "--particles='300,'"),
         ("--particles", ",", "--particles=','"),
-        ("--tolerance", "0", "--tolerance: 0.0 must be a finite number > 0"),
-        ("--tolerance", "1e-3,-1e-4", "--tolerance: -0.0001 must be a finite number > 0"),
+        ("--tolerance", "0", "--tolerance=0.0 must be a finite number in [1e-10, 0.1]"),
+        ("--tolerance", "1e-3,-1e-4", "--tolerance=-0.0001 must be a finite number in [1e-10, 0.1]"),
         ("--tolerance", "tight", "--tolerance=tight: 'tight' is not a number"),
-        ("--seeds", "0", "--seeds=0: must be an integer count of seeds >= 1"),
+        ("--seeds", "0", "--seeds=0: must be an integer count of seeds in [1, 1000]"),
         ("--seeds", "two", "--seeds=two"),
     ],
 )

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from .analytic import Estimates, analytic_estimates
 from .case import PLANES, Case
-from .errors import CaseError
+from .errors import CaseError, ImageError, ParameterError
 
 __all__ = [
     "case_phase_map",
@@ -19,38 +19,59 @@ __all__ = [
     "pscm_case",
     "pack_case",
     "PackResult",
+    "check_solid",
+    "preflight",
     "load_packing_tensor",
 ]
 
 
-def case_phase_map(case: Case):
+def case_phase_map(case: Case, *, require_solid: bool = False):
     """Read the case's phase image with its legend and sample size -> :class:`toolkit.images.PhaseMap`.
 
     Under MPI rank 0 reads and decodes the image and broadcasts the phase map (warnings about it
-    appear once, on rank 0; an error is raised on every rank).
+    appear once, on rank 0; an error is raised on every rank). ``require_solid``: an image with no
+    solid pixels is an :class:`ImageError` (:func:`check_solid`), raised before the warnings of
+    the reading (a phase without pixels) are shown, so the error is the one line printed.
     """
+    import warnings
+
     from . import images
     from .parallel import root_only
 
     if case.image is None:
         raise CaseError(f"{case.path.name if case.path else '<case>'}: the case has no [image]")
-    return root_only(
-        lambda: images.read_phase_map(
-            case.image.path,
-            case.legend(),
-            case.sample_size,
-            tolerance=case.image.tolerance,
-            unmatched=case.image.unmatched,
-            allow_large=case.image.allow_large,
-        )
-    )
+
+    def read():
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            pmap = images.read_phase_map(
+                case.image.path,
+                case.legend(),
+                case.sample_size,
+                tolerance=case.image.tolerance,
+                unmatched=case.image.unmatched,
+                allow_large=case.image.allow_large,
+            )
+        if require_solid:
+            check_solid(case, [pmap.fractions[n] for n in case.phase_names])
+        for w in caught:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+        return pmap
+
+    return root_only(read)
 
 
-def case_fractions(case: Case) -> list[float]:
-    """Area fraction of each phase (phase order): from the image if the case has one, else the case."""
+def case_fractions(case: Case, *, require_solid: bool = False) -> list[float]:
+    """Area fraction of each phase (phase order): from the image if the case has one, else the case.
+
+    ``require_solid``: raise unless some solid phase has a nonzero fraction (:func:`check_solid`).
+    """
     if case.image is None:
-        return case.case_fractions()
-    fractions = case_phase_map(case).fractions
+        fractions = case.case_fractions()
+        if require_solid:
+            check_solid(case, fractions)
+        return fractions
+    fractions = case_phase_map(case, require_solid=require_solid).fractions
     return [fractions[name] for name in case.phase_names]
 
 
@@ -60,8 +81,59 @@ def pscm_case(case: Case, *, plane: str | None = None, fractions: list[float] | 
     if plane not in PLANES:
         raise CaseError(f"plane={plane!r} must be one of {', '.join(PLANES)}")
     bulk, shear = case.moduli_2d(plane)
-    f = case_fractions(case) if fractions is None else fractions
+    f = case_fractions(case, require_solid=True) if fractions is None else fractions
+    check_solid(case, f)
     return analytic_estimates(case.phase_names, f, bulk, shear, plane=plane, matrix=case.matrix)
+
+
+def check_solid(case: Case, fractions, *, particles: int | None = None) -> None:
+    """Raise unless the case has solid to model: a non-void phase with a nonzero area fraction.
+
+    ``fractions`` are the phase fractions in phase order (the image's when the case has one).
+    With ``particles``, the disks expected on solid (``particles`` x solid fraction: the packing
+    fills the whole cell) must be at least :data:`toolkit.params.MIN_PARTICLES`. The error names
+    the image (:class:`ImageError`) or the case file (:class:`CaseError`).
+    """
+    from .params import MIN_PARTICLES
+
+    voids = [p.name for p in case.phases if p.void]
+    solid = sum(f for p, f in zip(case.phases, fractions, strict=True) if not p.void)
+    where = case.path.name if case.path else "<case>"
+    if solid <= 0:
+        if case.image is not None:
+            raise ImageError(
+                f"{case.image.path}: no solid pixels: every pixel is a void phase "
+                f"({', '.join(map(repr, voids))}); nothing to model"
+            )
+        raise CaseError(
+            f"{where}: no solid phase: every phase with a nonzero fraction is void "
+            f"({', '.join(map(repr, voids))}); nothing to model"
+        )
+    if particles is not None and particles * solid < MIN_PARTICLES:
+        source = str(case.image.path) if case.image is not None else where
+        raise ImageError(
+            f"{source}: only {100 * solid:.3g} % solid: about {particles * solid:.0f} of {particles} disks "
+            f"would fall on solid, fewer than {MIN_PARTICLES}; use more particles"
+        )
+
+
+def preflight(case: Case, spec, fractions, *, particles: int | None = None, comm=None) -> None:
+    """Checks before any packing: solid to model (:func:`check_solid`) and memory for ``spec.n`` disks.
+
+    ``particles`` is the override the caller was given (None: ``spec.n`` came from the case), so a
+    refusal names its source: the argument (CLI ``--particles``) or the case's ``[packing] particles``.
+    Collective under MPI (rank 0 decides the memory check for every rank).
+    """
+    from .memory import check_memory
+
+    if fractions is not None:
+        check_solid(case, fractions, particles=spec.n)
+    shortfall = check_memory(spec.n, comm)
+    if shortfall is not None:
+        exc = ParameterError("particles", spec.n, shortfall)
+        if particles is not None:
+            raise exc
+        raise case.parameter_error("packing", exc)
 
 
 @dataclass(frozen=True)
@@ -86,7 +158,7 @@ class PackResult:
             "rattlers": stats["rattlers"],
             "disconnected": stats["disconnected"],
             "mean_overlap": stats["mean_overlap"],
-            "residual_force": stats["residual_force"],
+            "residual_force": _finite_or_none(stats["residual_force"]),  # NaN: no contact force
             "steps": stats["steps"],
             "seconds": self.seconds,
             "seconds_by_stage": stats["seconds"],
@@ -106,13 +178,21 @@ class PackResult:
         return out
 
 
+def _finite_or_none(x):
+    import math
+
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
 def pack_case(case: Case, *, particles: int | None = None, seed: int | None = None, comm=None) -> PackResult:
     """Generate and bond the case's packing, and tag it with the case's image if it has one."""
     from .packing import make_packing, tag_packing
 
     t0 = time.perf_counter()
     spec = case.packing_spec(particles=particles, seed=seed)
-    pmap = case_phase_map(case) if case.image is not None else None  # read before the costly part
+    pmap = case_phase_map(case, require_solid=True) if case.image is not None else None  # before packing
+    fractions = [pmap.fractions[n] for n in case.phase_names] if pmap is not None else None
+    preflight(case, spec, fractions, particles=particles, comm=comm)
     bonded = make_packing(spec, comm=comm)
     tagged = report = None
     if pmap is not None:
@@ -144,17 +224,25 @@ def write_pack_outputs(result: PackResult, out_dir: Path, comm=None) -> dict[str
 CALIBRATION_SEED_OFFSET = 1_000_003
 
 
+def target_spec(case: Case, *, particles: int | None = None):
+    """Spec of the packing calibrated coefficients are for: the case's, with ``particles`` disks."""
+    return case.packing_spec(particles=particles)
+
+
 def calibration_spec(case: Case, *, particles: int | None = None):
     """Spec of the single-phase calibration packing: the case's statistics, another seed.
 
-    Default size: the case's particle count, at most 16,000 (the response per Kr is size-independent
-    to well under 1% beyond a few thousand disks).
+    ``particles`` is the size of the packing the coefficients are for (:func:`target_spec`); the
+    calibration packing has that size too, at most 16,000 when it is the case's own (the response
+    per Kr is size-independent to well under 1% beyond a few thousand disks).
     """
-    base = case.packing_spec()
-    n = particles if particles is not None else min(base.n, 16000)
     from dataclasses import replace
 
-    spec = replace(base, n=n, seed=base.seed + CALIBRATION_SEED_OFFSET)
+    from .params import derived_seed
+
+    base = target_spec(case, particles=particles)
+    n = base.n if particles is not None else min(base.n, 16000)
+    spec = replace(base, n=n, seed=derived_seed(base.seed, CALIBRATION_SEED_OFFSET))
     spec.validate()
     return spec
 
@@ -167,20 +255,34 @@ def calibrate_case(
     r_mean: float | None = None,
     cache: Path | None = None,
     comm=None,
+    phase_map=None,
 ):
     """Per-phase bond coefficients of a case (see :mod:`toolkit.calibration`).
 
-    ``r_mean`` is the mean disk radius of the packing the coefficients are for (default: predicted
-    for the case's own packing spec from the calibration packing).
+    The coefficients are for packings of the case with ``particles`` disks (default: the case's
+    ``[packing] particles``), measured on a calibration packing of that size (:func:`calibration_spec`).
+    ``r_mean`` is the mean disk radius of the packing they are for; default: predicted for that
+    packing's spec (:func:`target_spec`), from the calibration packing (Kb = kb Kr r_mean^2, so
+    Kb follows the disk size: at fixed Kr it scales as 1 / particles in a given sample).
+    ``phase_map`` (default: the case's image, read here) decides that the case has solid.
     """
     from .calibration import calibrate, calibration_table, with_cost
 
     t0 = time.perf_counter()
     plane = plane or case.plane
+    if plane not in PLANES:
+        raise CaseError(f"plane={plane!r} must be one of {', '.join(PLANES)}")
+    target = target_spec(case, particles=particles)
     spec = calibration_spec(case, particles=particles)
+    if phase_map is not None:
+        fractions = [phase_map.fractions[n] for n in case.phase_names]
+    else:
+        fractions = case_fractions(case, require_solid=True)
+    check_solid(case, fractions)
+    preflight(case, spec, None, particles=particles, comm=comm)
     table, cached = calibration_table(spec, cache=cache, comm=comm)
     if r_mean is None:
-        r_mean = case.packing_spec().nominal_radii()[2] * table.r_mean_ratio
+        r_mean = target.nominal_radii()[2] * table.r_mean_ratio
     bulk, shear = case.moduli_2d(plane)
     voids = [p.name for p in case.phases if p.void]
     cal = calibrate(case.phase_names, bulk, shear, table, r_mean=r_mean, plane=plane, voids=voids)

@@ -42,8 +42,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import elastic
-from .errors import CaseError, InputError
+from .errors import CaseError, InputError, ParameterError
 from .minerals import get_mineral
+from .params import check_particles, check_seed
 
 try:  # Python >= 3.11
     import tomllib
@@ -190,6 +191,11 @@ class Case:
         """
         from .packing import PackingSpec
 
+        # the overrides are API arguments (CLI options): an error in them names them, not the file
+        if particles is not None:
+            check_particles(particles)
+        if seed is not None:
+            check_seed(seed)
         fields = {"particles": "n"}
         kwargs = {fields.get(k, k): v for k, v in self.packing.items()}
         if particles is not None:
@@ -199,9 +205,22 @@ class Case:
         spec = PackingSpec(size=self.sample_size or (1.0, 1.0), **kwargs)
         try:
             spec.validate()
-        except InputError as exc:
-            raise CaseError(f"{self._where()}: [{exc}".replace("[packing: ", "[packing] ")) from None
+        except ParameterError as exc:
+            overridden = {"particles": particles, "seed": seed}.get(exc.parameter) is not None
+            if overridden:
+                raise
+            raise self.parameter_error("packing", exc) from None
         return spec
+
+    def parameter_error(self, table: str, exc: ParameterError) -> CaseError:
+        """``exc`` (a value of ``[table]``) as a CaseError naming the file, table and key.
+
+        A key the table does not set is marked ``(default)``: the value came from the toolkit.
+        """
+        given = exc.parameter in (self.packing if table == "packing" else {})
+        default = "" if given else " (default)"
+        where = f"{self._where()}: [{table}] {exc.parameter}={exc.value!r}{default}"
+        return CaseError(f"{where} {exc.requirement}")
 
     def _where(self) -> str:
         return self.path.name if self.path else "<case>"
@@ -298,7 +317,7 @@ def parse_case(text: str, *, path: str | Path | None = None) -> Case:
     out = tables["output"].get("dir")
     output_dir = (base / out).resolve() if out else (base / f"{path.stem}_results" if path else None)
 
-    return Case(
+    case = Case(
         name=data.get("name", path.stem if path else "case"),
         description=data.get("description", ""),
         phases=phases,
@@ -312,6 +331,8 @@ def parse_case(text: str, *, path: str | Path | None = None) -> Case:
         text=text,
         _index=index,
     )
+    case.packing_spec()  # every [packing] value checked now, not when a command first packs
+    return case
 
 
 # -- helpers --------------------------------------------------------------------------------------
@@ -365,8 +386,11 @@ def _phase(name: str, spec, where: str, has_image: bool) -> Phase:
     given = [k for k in ("mineral", "E", "nu", "K", "G") if k in spec]
     void = spec.get("void", False)
     density = spec.get("density")
-    if density is not None and density <= 0:
-        raise CaseError(f"{at}: density={density} must be > 0 (kg/m^3)")
+    if density is not None and not 0 < density <= DENSITY_MAX:
+        raise CaseError(
+            f"{at}: density={density!r} must be in (0, {DENSITY_MAX:g}] kg/m^3 (osmium, the densest "
+            "element, is 22,590)"
+        )
 
     if void:
         if given:
@@ -398,6 +422,7 @@ def _phase(name: str, spec, where: str, has_image: bool) -> Phase:
             raise CaseError(
                 f"{at}: moduli must be positive (K={K:g}, G={G:g} Pa); use 'void = true' for pores"
             )
+        _check_moduli(at, given, spec, K, G)
         source = f"case: {' and '.join(given)}"
 
     fraction = spec.get("fraction")
@@ -425,6 +450,27 @@ def _phase(name: str, spec, where: str, has_image: bool) -> Phase:
         value=value,
         color=color.upper() if color else None,
     )
+
+
+#: Range of a solid phase's moduli (Pa). Every material is inside it: diamond, the stiffest, has
+#: K = 443 GPa and E ~ 1.1 TPa; soft gels have ~1 kPa. The bounds, PSCM and Mori-Tanaka estimates
+#: multiply two moduli, which overflows a double beyond ~1e154 Pa (E = 1e155 gave NaN bounds).
+MODULUS_RANGE = (1.0, 1e13)
+#: Densest value accepted (kg/m^3): osmium, the densest element, is 22,590.
+DENSITY_MAX = 1e5
+
+
+def _check_moduli(at: str, given, spec, K: float, G: float) -> None:
+    """The given moduli and the derived K, G of a solid phase must lie in :data:`MODULUS_RANGE`."""
+    lo, hi = MODULUS_RANGE
+    why = f"outside [{lo:g}, {hi:g}] Pa (diamond, the stiffest solid, has E ~ 1.1e12 Pa)"
+    for key in given:
+        if key != "nu" and not lo <= spec[key] <= hi:
+            raise CaseError(f"{at}: {key}={spec[key]!r} is {why}")
+    for key, value in (("K", K), ("G", G)):
+        if not lo <= value <= hi:
+            pair = ", ".join(f"{k}={spec[k]!r}" for k in given)
+            raise CaseError(f"{at}: {pair} give {key}={value:.4g} Pa, {why}")
 
 
 def _check_legend(phases: tuple[Phase, ...], where: str) -> None:

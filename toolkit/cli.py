@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import __version__
-from .errors import EngineError, InputError, ToolkitError, ToolkitWarning
+from .errors import EngineError, InputError, ParameterError, ToolkitError, ToolkitWarning
 from .parallel import is_root, say
 
 __all__ = ["main", "build_parser"]
@@ -56,7 +56,7 @@ def cmd_pscm(args) -> int:
     case = load_case(args.case)
     est = pscm_case(case, plane=args.plane)
     if args.json:
-        say(json.dumps(est.to_dict()))
+        say(_json(est.to_dict()))
     else:
         say(format_estimates(case.name, est))
     return 0
@@ -75,7 +75,7 @@ def cmd_inspect(args) -> int:
         out_dir.mkdir(parents=True, exist_ok=True)
         images.render_preview(pmap, preview)
     if args.json:
-        say(json.dumps(pmap.to_dict()))
+        say(_json(pmap.to_dict()))
         return 0
     ny, nx = pmap.shape
     dx, dy = pmap.pixel_size
@@ -119,7 +119,7 @@ def cmd_pack(args) -> int:
     paths = write_pack_outputs(result, out_dir, comm)  # collective: rank 0 writes
     summary = result.summary()
     if args.json:
-        say(json.dumps(summary))
+        say(_json(summary))
         return 0
     say(
         f"disks        {summary['n_particles']} kept of {summary['n_generated']} generated; "
@@ -163,7 +163,7 @@ def cmd_calibrate(args) -> int:
             fh.write(cal.coefficients_toml())
     d = cal.to_dict()
     if args.json:
-        say(json.dumps(d))
+        say(_json(d))
         return 0
     lo, hi = d["nu_range"]
     origin = "from cache" if cal.cached else "measured"
@@ -266,7 +266,7 @@ def cmd_run(args) -> int:
             signal.signal(signal.SIGINT, previous_handler)
     d = result.to_dict()
     if args.json:
-        say(json.dumps(d, allow_nan=False))
+        say(_json(d))
     else:
         say("")
         say(summary_table(d))
@@ -282,7 +282,7 @@ def cmd_fullfield(args) -> int:
     result = fullfield_case(case, plane=args.plane, tol=args.tol)
     d = result.to_dict()
     if args.json:
-        say(json.dumps(d, allow_nan=False))
+        say(_json(d))
     else:
         say(format_fullfield(case.name, d))
     return 0
@@ -304,7 +304,7 @@ def cmd_load(args) -> int:
         with atomic_open(out_dir / "results.json") as fh:
             json.dump(d, fh, indent=1, allow_nan=False)
     if args.json:
-        say(json.dumps(d, allow_nan=False))
+        say(_json(d))
         return 0
     meta = d["meta"]
     say(f"{args.packing}: {meta['n_disks']} disks, {meta['n_bonds']} bonds, {meta['ranks']} rank(s)")
@@ -353,7 +353,7 @@ def cmd_study(args) -> int:
     paths = study.write_study(result, out_dir, overwrite=args.overwrite) if is_root() else {}
     d = result.to_dict()
     if args.json:
-        say(json.dumps(d, allow_nan=False))
+        say(_json(d))
     else:
         say("")
         say(result.table())
@@ -541,6 +541,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _as_option(exc: InputError, args) -> str:
+    """The message of ``exc``; a bad API argument given as an option is named as that option."""
+    if isinstance(exc, ParameterError) and getattr(args, exc.parameter, None) is not None:
+        return f"--{exc.parameter.replace('_', '-')}={exc.value!r} {exc.requirement}"
+    return str(exc)
+
+
+def _json(d: dict) -> str:
+    """``d`` as JSON for ``--json``: strict JSON (an undefined value is null, never a bare NaN)."""
+    try:
+        return json.dumps(d, allow_nan=False)
+    except ValueError as exc:  # a result carrying NaN or infinity is a bug, not bad input
+        raise ToolkitError(f"the result holds a non-finite number, which is not JSON ({exc})") from None
+
+
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
     if is_root():
         print(f"rve-toolkit: warning: {message}", file=sys.stderr)
@@ -559,7 +574,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except InputError as exc:
         if is_root():
-            print(f"rve-toolkit {args.command}: error: {exc}", file=sys.stderr)
+            print(f"rve-toolkit {args.command}: error: {_as_option(exc, args)}", file=sys.stderr)
         return 2
     except (EngineError, ToolkitError) as exc:
         if is_root():

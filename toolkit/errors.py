@@ -10,6 +10,7 @@ __all__ = [
     "InputError",
     "CaseError",
     "ImageError",
+    "ParameterError",
     "EngineError",
     "ConvergenceError",
 ]
@@ -29,6 +30,22 @@ class CaseError(InputError):
 
 class ImageError(InputError):
     """A phase image cannot be read or does not match its legend."""
+
+
+class ParameterError(InputError):
+    """An argument of an API function (a CLI option) is invalid: wrong type, not finite, out of range.
+
+    The message is ``"<parameter>=<value> <requirement>"``; ``parameter``, ``value`` and
+    ``requirement`` are kept so the CLI can name its own option (``--force-tol=0 must be ...``)
+    and a case file its table and key (``case.toml: [packing] ftol=0 must be ...``).
+    """
+
+    def __init__(self, parameter: str, value, requirement: str):
+        self.parameter, self.value, self.requirement = parameter, value, requirement
+        super().__init__(f"{parameter}={value!r} {requirement}")
+
+    def __reduce__(self):  # picklable (MPI broadcasts errors from rank 0)
+        return type(self), (self.parameter, self.value, self.requirement)
 
 
 class EngineError(ToolkitError):

@@ -88,7 +88,8 @@ import numpy as np
 import scipy.fft
 
 from . import elastic
-from .errors import ConvergenceError, InputError
+from .errors import ConvergenceError, InputError, ParameterError
+from .params import FULLFIELD_TOL_RANGE
 
 __all__ = [
     "CASES",
@@ -264,8 +265,10 @@ def _check_pixel_size(pixel_size) -> tuple[float, float]:
 
 
 def _check_solver(tol, maxiter) -> tuple[float, int]:
-    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not 0 < tol < 1:
-        raise InputError(f"tol={tol!r} must be a number in (0, 1)")
+    lo, hi = FULLFIELD_TOL_RANGE
+    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not lo <= tol < hi:
+        requirement = f"must be a number in [{lo:g}, {hi:g}) (relative equilibrium residual)"
+        raise ParameterError("tol", tol, requirement)
     if isinstance(maxiter, bool) or not isinstance(maxiter, (int, np.integer)) or maxiter < 1:
         raise InputError(f"maxiter={maxiter!r} must be a positive integer")
     return float(tol), int(maxiter)

@@ -100,7 +100,7 @@ import numpy as np
 
 from . import blocks, decks
 from .coefficients import BondStiffness, Coefficients
-from .errors import ConvergenceError, EngineError, InputError
+from .errors import ConvergenceError, EngineError, InputError, ParameterError
 from .packing_store import Packing, bond_pair_types, write_data
 from .stress import CASES, EffectiveTensor, LoadRun, average_stress, stiffness_from_cases, tension_positive
 
@@ -180,38 +180,31 @@ class LoadProtocol:
     cycle: int = 50
 
     def __post_init__(self):
-        positive = {
-            "strain": self.strain,
-            "tol": self.tol,
-            "force_tol": self.force_tol,
-            "dt_safety": self.dt_safety,
-        }
-        for name, value in positive.items():
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
-                raise InputError(f"protocol: {name}={value!r} must be > 0")
-        if self.dt_safety >= 1.0:
-            raise InputError(
-                f"protocol: dt_safety={self.dt_safety} must be < 1 (fraction of the critical step)"
-            )
+        from .params import FORCE_TOL_RANGE, STRAIN_RANGE, TOL_RANGE, TOL_WHY, check_number
+
+        lo, hi = STRAIN_RANGE
+        if isinstance(self.strain, (int, float)) and not isinstance(self.strain, bool) and self.strain > hi:
+            raise ParameterError("strain", self.strain, f"must be small (<= {hi:g}) for a linear response")
+        check_number("strain", self.strain, lo, hi, why=" (strain amplitude)")
+        check_number("tol", self.tol, *TOL_RANGE, why=TOL_WHY)
+        check_number("force_tol", self.force_tol, *FORCE_TOL_RANGE, why=" (residual force per bond force)")
+        check_number("dt_safety", self.dt_safety, 0.0, 1.0, lo_open=True, hi_open=True)
         for name in ("damping", "damping_rot"):
-            value = getattr(self, name)
-            if not (0 <= value < 1):
-                raise InputError(f"protocol: {name}={value} must be in [0, 1) (fraction of omega_max)")
+            check_number(name, getattr(self, name), 0.0, 1.0, hi_open=True, why=" (fraction of omega_max)")
         if not (isinstance(self.coarse, (int, float)) and (self.coarse == 0 or 1 <= self.coarse < np.inf)):
-            raise InputError(
-                f"protocol: coarse={self.coarse!r} must be 0 (off) or a grid spacing >= 1 mean diameter"
+            raise ParameterError(
+                "coarse", self.coarse, "must be 0 (off) or a finite grid spacing >= 1 mean diameter"
             )
         for name in ("check", "max_steps", "cycle"):
             value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
-                raise InputError(f"protocol: {name}={value!r} must be an integer >= 1")
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+                raise ParameterError(name, value, "must be an integer >= 1")
         if self.max_steps < 6 * self.check:
-            raise InputError(
-                f"protocol: max_steps={self.max_steps} must be >= 6 * check = {6 * self.check} "
-                f"(two windows of 3 checks)"
+            raise ParameterError(
+                "max_steps",
+                self.max_steps,
+                f"must be >= 6 * check = {6 * self.check} (two windows of 3 checks)",
             )
-        if self.strain > 1e-2:
-            raise InputError(f"protocol: strain={self.strain} must be small (<= 1e-2) for a linear response")
 
     @property
     def step_limit(self) -> int:

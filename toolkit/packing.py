@@ -41,8 +41,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import blocks
-from .errors import InputError
+from .errors import ParameterError
 from .packing_store import Packing
+from .params import check_int, check_number, check_particles, check_seed
 from .tagging import TagReport, network_stats, tag_packing
 
 __all__ = [
@@ -58,6 +59,12 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
+#: Largest r_max / r_min of a packing (typical rock-like packings: 1.2 - 3).
+MAX_SIZE_RATIO = 10.0
+#: Smallest FIRE force tolerance that round-off lets the quench reach (reduced units).
+FTOL_MIN = 1e-10
+
+
 @dataclass(frozen=True)
 class PackingSpec:
     """Parameters of a packing.
@@ -65,13 +72,15 @@ class PackingSpec:
     Attributes
     ----------
     n : int
-        Number of disks (>= 50). Default 16,000, the scale of the method's reference DEM.
+        Number of disks, in [50, 2^31 - 1] (:data:`toolkit.params.MAX_PARTICLES`). Default 16,000,
+        the scale of the method's reference DEM.
     size : (Lx, Ly)
         Periodic cell = sample size, m.
     size_ratio : float
-        r_max / r_min (>= 1); radii uniform in [r_min, r_max].
+        r_max / r_min, in [1, 10]; radii uniform in [r_min, r_max].
     seed : int
-        Seed of the insertion (numpy Generator). Same seed and rank count: identical packing.
+        Seed of the insertion (numpy Generator), in [1, 2^31 - 1] (:data:`toolkit.params.SEED_MAX`).
+        Same seed and rank count: identical packing.
     fraction : float
         Solid fraction at insertion, in (0.5, 0.9]; sets the nominal disk size together with n.
         The final fraction is the jamming fraction of the protocol (~0.84 for size ratio 1.66).
@@ -80,7 +89,8 @@ class PackingSpec:
     target_overlap : float
         Mean contact overlap (in mean radii) at which compression stops.
     ftol : float
-        FIRE force tolerance (max force on a disk), in units of the contact stiffness x mean radius.
+        FIRE force tolerance (max force on a disk), in units of the contact stiffness x mean radius;
+        in [1e-10, target_overlap).
     """
 
     n: int = 16000
@@ -94,24 +104,39 @@ class PackingSpec:
     max_secant: int = 12
 
     def validate(self) -> None:
-        """Raise InputError naming the first invalid field."""
-        if not isinstance(self.n, (int, np.integer)) or self.n < 50:
-            raise InputError(f"packing: particles={self.n} must be an integer >= 50")
-        if not (math.isfinite(self.size_ratio) and self.size_ratio >= 1):
-            raise InputError(f"packing: size_ratio={self.size_ratio} must be >= 1")
-        if not 0.5 < self.fraction <= 0.9:
-            raise InputError(f"packing: fraction={self.fraction} must be in (0.5, 0.9]")
-        if len(self.size) != 2 or not all(math.isfinite(v) and v > 0 for v in self.size):
-            raise InputError(f"packing: sample size={list(self.size)} must be two positive lengths (m)")
-        if not 0 <= self.bond_tolerance <= 0.5:
-            raise InputError(f"packing: bond_tolerance={self.bond_tolerance} must be in [0, 0.5]")
-        if not 0 < self.target_overlap < 0.05:
-            raise InputError(f"packing: target_overlap={self.target_overlap} must be in (0, 0.05)")
+        """Raise :class:`~toolkit.errors.ParameterError` naming the first invalid field.
+
+        The parameter names are the case file's ``[packing]`` keys (``particles`` for ``n``).
+        """
+        check_particles(self.n)
+        check_seed(self.seed)
+        # wider size ratios are not rock-like and cost ~ratio^2 neighbours per small disk
+        check_number("size_ratio", self.size_ratio, 1.0, MAX_SIZE_RATIO)
+        check_number("fraction", self.fraction, 0.5, 0.9, lo_open=True)
+        if len(self.size) != 2 or not all(
+            isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in self.size
+        ):
+            raise ParameterError("size", list(self.size), "must be two positive lengths (m)")
+        check_number("bond_tolerance", self.bond_tolerance, 0.0, 0.5)
+        check_number("target_overlap", self.target_overlap, 0.0, 0.05, lo_open=True, hi_open=True)
+        # FIRE stops when the largest force is below ftol (contact stiffness 1, mean radius 1): at
+        # or above the mean contact force (= target_overlap) the quench stops out of balance;
+        # below FTOL_MIN the forces' round-off (~1e-16 x coordinates ~ sqrt(N)) can hide it.
+        if not (isinstance(self.ftol, (int, float)) and FTOL_MIN <= self.ftol < self.target_overlap):
+            raise ParameterError(
+                "ftol",
+                self.ftol,
+                f"must be a finite number in [{FTOL_MIN:g}, target_overlap={self.target_overlap:g}) "
+                "(FIRE force tolerance, in contact stiffness x mean radius)",
+            )
+        check_int("max_secant", self.max_secant, 1, 1000)
         r_max = self.nominal_radii()[1]
-        if 2 * r_max >= min(self.size):
-            raise InputError(
-                f"packing: a particle (diameter {2 * r_max:.3g} m) is larger than the domain "
-                f"{self.size[0]:.3g} m x {self.size[1]:.3g} m; use more particles"
+        if not 2 * r_max < min(self.size):
+            raise ParameterError(
+                "particles",
+                self.n,
+                f"is too few: a particle (diameter {2 * r_max:.3g} m) is larger than the domain "
+                f"{self.size[0]:.3g} m x {self.size[1]:.3g} m; use more particles",
             )
 
     def nominal_radii(self) -> tuple[float, float, float]:

@@ -245,7 +245,7 @@ def run_case(
         and quotes the failing deck line. Completed stages stay in the checkpoint.
     """
     from . import checkpoint as ckpt
-    from .api import calibrate_case, case_phase_map
+    from .api import calibrate_case, case_phase_map, preflight
     from .calibration import cache_dir
     from .engine import mpi_comm
     from .loading import LoadProtocol, effective_tensor
@@ -267,11 +267,8 @@ def run_case(
     t_all = time.perf_counter()
 
     t0 = time.perf_counter()
-    pmap = case_phase_map(case)
+    pmap = case_phase_map(case, require_solid=True)
     timing["image"] = time.perf_counter() - t0
-    _progress(
-        f"[image]       {pmap.shape[1]} x {pmap.shape[0]} pixels, {len(pmap.names)} phases  {_elapsed(t_all)}"
-    )
 
     # -- the checkpoint: read (resume) or start; rank 0 reads and writes, every rank gets the state
     ckpt_path = run_dir / ckpt.CHECKPOINT_FILE if run_dir is not None else None
@@ -280,6 +277,11 @@ def run_case(
         particles = previous.identity["particles"] if particles is None else particles
         seed = previous.identity["seed"] if seed is None else seed
     spec = case.packing_spec(particles=particles, seed=seed)
+    # solid pixels and memory for spec.n disks: decided before any packing or run folder
+    preflight(case, spec, [pmap.fractions[n] for n in case.phase_names], particles=particles, comm=comm)
+    _progress(
+        f"[image]       {pmap.shape[1]} x {pmap.shape[0]} pixels, {len(pmap.names)} phases  {_elapsed(t_all)}"
+    )
     ident = ckpt.identity(case, pmap, spec, protocol, ranks=comm.Get_size())
     if previous is not None:
         ckpt.verify(previous.identity, ident, ckpt_path)  # same data on every rank: all raise or none
@@ -348,7 +350,12 @@ def run_case(
         # calibration packing of the same size as this one (the response per Kr has a size effect)
         with _stage("calibration"):
             cal = calibrate_case(
-                case, particles=min(spec.n, 16000), r_mean=tagged.mean_radius, cache=cache, comm=comm
+                case,
+                particles=min(spec.n, 16000),
+                r_mean=tagged.mean_radius,
+                cache=cache,
+                comm=comm,
+                phase_map=pmap,
             )
         origin = "from cache" if cal.cached else "measured"
         state.calibration = cal

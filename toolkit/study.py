@@ -17,7 +17,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 import sys
 import time
 import warnings
@@ -31,6 +30,7 @@ from . import elastic
 from .case import Case
 from .errors import InputError, ToolkitWarning
 from .parallel import say
+from .params import SEED_MAX, TOL_RANGE, TOL_WHY, check_number, check_particles, check_seed
 
 __all__ = [
     "DEFAULT_PARTICLES",
@@ -114,6 +114,9 @@ def _spread(Cs: np.ndarray, ks: np.ndarray, mus: np.ndarray) -> dict[str, float 
 
 # -- input ---------------------------------------------------------------------------------------
 
+#: Most seeds per setting: each is a whole run of every packing size and tolerance.
+MAX_SEEDS = 1000
+
 
 def _split(text: str, option: str) -> list[str]:
     items = [s.strip() for s in str(text).split(",")]
@@ -153,8 +156,8 @@ def parse_seeds(text: str, option: str = "--seeds") -> int:
         n = int(str(text).strip())
     except ValueError:
         raise InputError(f"{option}={text}: must be an integer count of seeds >= 1") from None
-    if n < 1:
-        raise InputError(f"{option}={text}: must be an integer count of seeds >= 1")
+    if not 1 <= n <= MAX_SEEDS:
+        raise InputError(f"{option}={text}: must be an integer count of seeds in [1, {MAX_SEEDS}]")
     return n
 
 
@@ -163,8 +166,7 @@ def _check_particles(values, option: str = "particles") -> list[int]:
     if not values:
         raise InputError(f"{option}: empty list; give at least one packing size")
     for n in values:
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 50:
-            raise InputError(f"{option}: {n!r} must be an integer number of disks >= 50")
+        check_particles(n, option)
     return sorted({int(n) for n in values})
 
 
@@ -173,18 +175,19 @@ def _check_tolerances(values, option: str = "tolerances") -> list[float]:
     if not values:
         raise InputError(f"{option}: empty list; give at least one tolerance")
     for t in values:
-        if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)):
-            raise InputError(f"{option}: {t!r} must be a number > 0")
-        if not (math.isfinite(t) and t > 0):
-            raise InputError(f"{option}: {t!r} must be a finite number > 0")
+        check_number(option, t, *TOL_RANGE, why=TOL_WHY)
     return sorted({float(t) for t in values}, reverse=True)  # loose (cheap) first
 
 
 def _seed_list(case: Case, seeds) -> list[int]:
     if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-        if seeds < 1:
-            raise InputError(f"seeds: {seeds} must be a count >= 1 or a list of seeds")
+        if not 1 <= seeds <= MAX_SEEDS:
+            raise InputError(f"seeds: {seeds} must be a count in [1, {MAX_SEEDS}] or a list of seeds")
         base = case.packing_spec().seed
+        if base + int(seeds) - 1 > SEED_MAX:
+            raise InputError(
+                f"seeds: {seeds} seeds from the case seed {base} go past the largest seed {SEED_MAX}"
+            )
         return [base + i for i in range(int(seeds))]
     try:
         values = list(seeds)
@@ -194,6 +197,8 @@ def _seed_list(case: Case, seeds) -> list[int]:
         raise InputError(f"seeds: {seeds!r} must be a count >= 1 or a non-empty list of integer seeds")
     if len(set(values)) != len(values):
         raise InputError(f"seeds: {values} repeats a seed")
+    for value in values:
+        check_seed(value, "seeds")
     return [int(s) for s in values]
 
 
@@ -332,6 +337,7 @@ def run_study(
         without an image, or a packing size the case's sample cannot hold; raised before any run.
     """
     from . import __version__
+    from .api import case_fractions, preflight
     from .engine import mpi_comm
     from .loading import LoadProtocol
     from .run import run_case
@@ -347,6 +353,10 @@ def run_study(
     for n in particles:  # a size the sample cannot hold fails now, not after hours of smaller runs
         case.packing_spec(particles=n)
     comm = comm if comm is not None else mpi_comm()
+    # solid pixels for the smallest packing, memory for the largest: before any run
+    fractions = case_fractions(case, require_solid=True)
+    for n in (particles[0], particles[-1]):
+        preflight(case, case.packing_spec(particles=n), fractions, particles=n, comm=comm)
     t_all = time.perf_counter()
 
     ff = _fullfield_reference(case, comm, report) if fullfield else None
