@@ -360,7 +360,10 @@ def _check_types(table: Mapping, schema: Mapping[str, tuple[type, ...]], where: 
                 .replace("float", "number")
                 .replace("int or number", "number")
             )
-            raise CaseError(f"{where}: '{key}' = {value!r} must be a {kind}")
+            kind = {"int": "an integer", "str": "a string", "bool": "a boolean (true or false)"}.get(
+                kind, f"a {kind}"
+            )
+            raise CaseError(f"{where}: '{key}' = {value!r} must be {kind}")
 
 
 def _sample_size(value, where: str) -> tuple[float, float]:

@@ -154,6 +154,7 @@ def cmd_calibrate(args) -> int:
     from .case import load_case
 
     case = load_case(args.case)
+    case.packing_spec(particles=args.particles)  # a bad --particles fails before any output
     say(f"calibrating {case.name} ...", file=sys.stderr)
     cal = calibrate_case(case, particles=args.particles, plane=args.plane)
     out_dir = Path(args.out) if args.out else case.output_dir
