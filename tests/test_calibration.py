@@ -222,3 +222,42 @@ def test_checkerboard_with_equal_targets_is_the_single_phase_result(dem_table):
     # equal coefficients on both sides: the series rule gives the same bonds, so the same tensor
     # (to the relaxation tolerance, ~3e-4 relative)
     assert np.allclose(two.C_sym, one.C_sym, rtol=0, atol=2e-3 * np.abs(one.C_sym).max())
+
+
+@pytest.mark.lammps
+@pytest.mark.slow
+def test_calibrate_with_particles_takes_the_radius_of_that_packing(tmp_path):
+    """calibrate --particles N: Kb for N-disk packings of the case, and the shear it realizes on one."""
+    from toolkit.api import calibrate_case, calibration_spec
+    from toolkit.case import parse_case
+    from toolkit.coefficients import Coefficients
+    from toolkit.loading import effective_tensor
+    from toolkit.packing import make_packing
+
+    case = parse_case(
+        '[sample]\nsize = [0.002, 0.002]\n[packing]\nparticles = 3000\nseed = 7\n'
+        "[phases.solid]\nE = 70e9\nnu = 0.25\nfraction = 1.0\n"
+    )
+    n = 1500
+    cal = calibrate_case(case, particles=n, cache=tmp_path)
+    p = cal.phases["solid"]
+    c = p.coefficients
+    # the radius of an n-disk packing of the case: nominal (fraction x area = n pi <r^2>) times the
+    # measured jamming/shrink ratio of the calibration packing
+    r_n = case.packing_spec(particles=n).nominal_radii()[2] * cal.table.r_mean_ratio
+    r_case = case.packing_spec().nominal_radii()[2] * cal.table.r_mean_ratio
+    assert cal.r_mean == pytest.approx(r_n, rel=1e-12)
+    assert c.Kb == pytest.approx(cal.table.kb_ratio * c.Kr * r_n**2, rel=1e-12)
+    # Kb / Kr = r^2 / 3 and r^2 ~ area / N: half the disks, twice the Kb of the case's own size
+    assert c.Kb / (cal.table.kb_ratio * c.Kr * r_case**2) == pytest.approx(3000 / n, rel=1e-9)
+
+    # realized on an n-disk packing of the case's statistics (the calibration packing: same seed and
+    # rank count give the same packing, so no seed-to-seed scatter enters)
+    packing = make_packing(calibration_spec(case, particles=n))
+    assert packing.mean_radius == pytest.approx(r_n, rel=1e-12)
+    et = effective_tensor(packing, Coefficients.single(c.Kr, c.Ks, c.Kb))
+    k, mu = elastic.isotropic_projection(et.C_sym)
+    # the mapping interpolates the table (PCHIP in log ks) and each relaxation stops at 3e-4 of
+    # the stress: 0.5 % bounds both; Kb from the case's radius (the bug: 2x here) missed by more
+    assert mu == pytest.approx(p.target[1], rel=5e-3)
+    assert k == pytest.approx(p.target[0], rel=5e-3)

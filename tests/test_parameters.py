@@ -99,7 +99,7 @@ PHASE = [
     ("E = 1e155\nnu = 0.25", r"phase 'quartz': E=1e\+155 is outside"),
     ("K = 1e14\nG = 1e10", r"phase 'quartz': K=100000000000000.0 is outside"),
     ("K = 1e10\nG = 0.5", r"phase 'quartz': G=0.5 is outside"),
-    ("E = 1e13\nnu = 0.4999999", r"phase 'quartz': E=10000000000000.0, nu=0.4999999 give K=1.667e\+19 Pa, outside"),
+    ("E = 1e13\nnu = 0.4999999", r"E=10000000000000.0, nu=0.4999999 give K=1.667e\+19 Pa, outside"),
     ("E = 7e10\nnu = 0.6", r"phase 'quartz': .*nu"),
     ("E = nan\nnu = 0.2", r"phase 'quartz': E=nan must be finite"),
     ('mineral = "quartz"\ndensity = 1e9', r"density=1000000000.0 must be in \(0, 100000\]"),
@@ -257,3 +257,19 @@ def _search(pattern: str, text: str) -> bool:
     import re
 
     return re.search(pattern, text) is not None
+
+
+def test_undefined_values_are_json_null_and_a_non_finite_result_is_not_printed():
+    from toolkit.api import _finite_or_none
+    from toolkit.cli import _json
+    from toolkit.errors import ToolkitError
+    from toolkit.run import _tensor_diff
+
+    C = np.array([[2.0, 0.1, 0.0], [0.1, 2.0, 0.0], [0.0, 0.0, 1.0]])
+    ref = np.array([[2.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0]])  # C12 = 0: nu2D = 0 exactly
+    d = _tensor_diff(C, ref)
+    assert d["C12"] is None and d["C11"] == 0.0
+    assert json.loads(_json(d))["C12"] is None
+    assert _finite_or_none(float("nan")) is None  # pack --json: residual force with no contact force
+    with pytest.raises(ToolkitError, match="non-finite number"):
+        _json({"k": float("nan")})

@@ -174,8 +174,9 @@ def _pscm_dict(est) -> dict:
     return {"C": d["C"], "k": d["k"], "mu": d["mu"], "E": d["E"], "nu": d["nu"]}
 
 
-def _rel(a: float, b: float) -> float:
-    return (a - b) / b if b != 0 else (0.0 if a == 0 else float("inf"))
+def _rel(a: float, b: float) -> float | None:
+    """(a - b) / b; None (JSON null) when b is 0 and a is not: no relative difference is defined."""
+    return float((a - b) / b) if b != 0 else (0.0 if a == 0 else None)
 
 
 def _tensor_diff(C: np.ndarray, ref: np.ndarray) -> dict:
