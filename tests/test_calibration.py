@@ -258,6 +258,8 @@ def test_calibrate_with_particles_takes_the_radius_of_that_packing(tmp_path):
     et = effective_tensor(packing, Coefficients.single(c.Kr, c.Ks, c.Kb))
     k, mu = elastic.isotropic_projection(et.C_sym)
     # the mapping interpolates the table (PCHIP in log ks) and each relaxation stops at 3e-4 of
-    # the stress: 0.5 % bounds both; Kb from the case's radius (the bug: 2x here) missed by more
-    assert mu == pytest.approx(p.target[1], rel=5e-3)
-    assert k == pytest.approx(p.target[0], rel=5e-3)
+    # the stress: measured -0.007 % (mu), +0.008 % (k); 0.2 % leaves room for 6 relaxations'
+    # tolerance. Kb from the case's radius (the bug: 2x here) gave -1.42 % (mu) and -0.31 % (k);
+    # a packing of another seed differs by ~0.9 % (scatter, why this is the calibration packing).
+    assert mu == pytest.approx(p.target[1], rel=2e-3)
+    assert k == pytest.approx(p.target[0], rel=2e-3)

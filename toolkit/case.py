@@ -19,9 +19,9 @@ with its legend and the physical sample size, and the plane interpretation of th
     matrix = "illite"            # matrix phase of the Mori-Tanaka estimate (default: largest)
 
     [packing]                    # the DEM sample (see toolkit.packing.PackingSpec)
-    particles = 16000
-    size_ratio = 1.66            # r_max / r_min
-    seed = 1
+    particles = 16000            # 50 .. 2^31 - 1, and what this machine's memory holds
+    size_ratio = 1.66            # r_max / r_min, 1 .. 10
+    seed = 1                     # 1 .. 2^31 - 1
     bond_tolerance = 0.02        # bond pairs with gap <= this x the smaller radius
 
     [phases.quartz]
@@ -30,7 +30,9 @@ with its legend and the physical sample size, and the plane interpretation of th
     fraction = 0.2               # used when the case has no image
 
 Every problem is reported as a :class:`~toolkit.errors.CaseError` with one line naming the file,
-the table and the field. Unknown keys are errors (they are usually typos).
+the table and the field. Unknown keys are errors (they are usually typos). Values are checked for
+type, finiteness and range when the case is read (:mod:`toolkit.params` has the ranges): moduli
+in [1, 1e13] Pa (:data:`MODULUS_RANGE`), every ``[packing]`` key by :class:`~toolkit.packing.PackingSpec`.
 """
 
 from __future__ import annotations
