@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import __version__
-from .errors import EngineError, InputError, ToolkitError, ToolkitWarning
+from .errors import EngineError, InputError, ParameterError, ToolkitError, ToolkitWarning
 from .parallel import abort_on_uncaught, is_root, report_error, say, under_mpi
 
 __all__ = ["main", "build_parser"]
@@ -78,7 +78,7 @@ def cmd_pscm(args) -> int:
     case = load_case(args.case)
     est = pscm_case(case, plane=args.plane)
     if args.json:
-        say(json.dumps(est.to_dict()))
+        say(_json(est.to_dict()))
     else:
         say(format_estimates(case.name, est))
     return 0
@@ -97,7 +97,7 @@ def cmd_inspect(args) -> int:
         out_dir.mkdir(parents=True, exist_ok=True)
         images.render_preview(pmap, preview)
     if args.json:
-        say(json.dumps(pmap.to_dict()))
+        say(_json(pmap.to_dict()))
         return 0
     ny, nx = pmap.shape
     dx, dy = pmap.pixel_size
@@ -143,12 +143,17 @@ def cmd_pack(args) -> int:
     comm = mpi_comm() if under_mpi() else None
     out_dir = Path(args.out) if args.out else case.output_dir
     _destination(args, out_dir, PACK_OUTPUTS, inputs=_case_inputs(case), comm=comm)
-    say(f"packing {case.name}: {n} disks ...", file=sys.stderr)  # progress: stdout stays data
-    result = pack_case(case, particles=args.particles, seed=args.seed, comm=comm)
+    result = pack_case(  # the progress line once the inputs are checked (stdout stays data)
+        case,
+        particles=args.particles,
+        seed=args.seed,
+        comm=comm,
+        started=lambda: say(f"packing {case.name}: {n} disks ...", file=sys.stderr),
+    )
     paths = write_pack_outputs(result, out_dir, comm)  # collective: rank 0 writes
     summary = result.summary()
     if args.json:
-        say(json.dumps(summary))
+        say(_json(summary))
         return 0
     say(
         f"disks        {summary['n_particles']} kept of {summary['n_generated']} generated; "
@@ -183,17 +188,22 @@ def cmd_calibrate(args) -> int:
     from .case import load_case
 
     case = load_case(args.case)
+    case.packing_spec(particles=args.particles)  # a bad --particles fails before any output
     out_dir = Path(args.out) if args.out else case.output_dir
     _destination(args, out_dir, ["coefficients.toml"], inputs=_case_inputs(case))
-    say(f"calibrating {case.name} ...", file=sys.stderr)
-    cal = calibrate_case(case, particles=args.particles, plane=args.plane)
+    cal = calibrate_case(
+        case,
+        particles=args.particles,
+        plane=args.plane,
+        started=lambda: say(f"calibrating {case.name} ...", file=sys.stderr),
+    )
     if is_root():
         out_dir.mkdir(parents=True, exist_ok=True)
         with atomic_open(out_dir / "coefficients.toml") as fh:
             fh.write(cal.coefficients_toml())
     d = cal.to_dict()
     if args.json:
-        say(json.dumps(d))
+        say(_json(d))
         return 0
     lo, hi = d["nu_range"]
     origin = "from cache" if cal.cached else "measured"
@@ -300,7 +310,7 @@ def cmd_run(args) -> int:
             signal.signal(signal.SIGINT, previous_handler)
     d = result.to_dict()
     if args.json:
-        say(json.dumps(d, allow_nan=False))
+        say(_json(d))
     else:
         say("")
         say(summary_table(d))
@@ -316,7 +326,7 @@ def cmd_fullfield(args) -> int:
     result = fullfield_case(case, plane=args.plane, tol=args.tol)
     d = result.to_dict()
     if args.json:
-        say(json.dumps(d, allow_nan=False))
+        say(_json(d))
     else:
         say(format_fullfield(case.name, d))
     return 0
@@ -342,7 +352,7 @@ def cmd_load(args) -> int:
         with atomic_open(out_dir / "results.json") as fh:
             json.dump(d, fh, indent=1, allow_nan=False)
     if args.json:
-        say(json.dumps(d, allow_nan=False))
+        say(_json(d))
         return 0
     meta = d["meta"]
     say(f"{args.packing}: {meta['n_disks']} disks, {meta['n_bonds']} bonds, {meta['ranks']} rank(s)")
@@ -393,7 +403,7 @@ def cmd_study(args) -> int:
     paths = study.write_study(result, out_dir, overwrite=args.overwrite) if is_root() else {}
     d = result.to_dict()
     if args.json:
-        say(json.dumps(d, allow_nan=False))
+        say(_json(d))
     else:
         say("")
         say(result.table())
@@ -602,6 +612,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _as_option(exc: InputError, args) -> str:
+    """The message of ``exc``; a bad API argument given as an option is named as that option."""
+    if isinstance(exc, ParameterError) and getattr(args, exc.parameter, None) is not None:
+        return f"--{exc.parameter.replace('_', '-')}={exc.value!r} {exc.requirement}"
+    return str(exc)
+
+
+def _json(d: dict) -> str:
+    """``d`` as JSON for ``--json``: strict JSON (an undefined value is null, never a bare NaN)."""
+    try:
+        return json.dumps(d, allow_nan=False)
+    except ValueError as exc:  # a result carrying NaN or infinity is a bug, not bad input
+        raise ToolkitError(f"the result holds a non-finite number, which is not JSON ({exc})") from None
+
+
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
     if is_root():
         print(f"rve-toolkit: warning: {message}", file=sys.stderr)
@@ -626,7 +651,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except InputError as exc:  # under MPI, an error only this rank holds ends every rank
-        return report_error(f"rve-toolkit {args.command}: error: {exc}", exc, 2)
+        return report_error(f"rve-toolkit {args.command}: error: {_as_option(exc, args)}", exc, 2)
     except (EngineError, ToolkitError) as exc:
         return report_error(f"rve-toolkit {args.command}: {type(exc).__name__}: {exc}", exc, 1)
     except KeyboardInterrupt:

@@ -88,12 +88,14 @@ import numpy as np
 import scipy.fft
 
 from . import elastic
-from .errors import ConvergenceError, InputError
+from .errors import ConvergenceError, InputError, ParameterError
+from .params import FULLFIELD_TOL_RANGE
 
 __all__ = [
     "CASES",
     "DEFAULT_TOL",
     "DEFAULT_MAXITER",
+    "check_solver",
     "FullFieldResult",
     "solve_effective",
     "fullfield_phase_map",
@@ -263,9 +265,12 @@ def _check_pixel_size(pixel_size) -> tuple[float, float]:
     return dx, dy
 
 
-def _check_solver(tol, maxiter) -> tuple[float, int]:
-    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not 0 < tol < 1:
-        raise InputError(f"tol={tol!r} must be a number in (0, 1)")
+def check_solver(tol, maxiter) -> tuple[float, int]:
+    """``(tol, maxiter)`` checked (ParameterError / InputError naming the value): before any work."""
+    lo, hi = FULLFIELD_TOL_RANGE
+    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not lo <= tol < hi:
+        requirement = f"must be a number in [{lo:g}, {hi:g}) (relative equilibrium residual)"
+        raise ParameterError("tol", tol, requirement)
     if isinstance(maxiter, bool) or not isinstance(maxiter, (int, np.integer)) or maxiter < 1:
         raise InputError(f"maxiter={maxiter!r} must be a positive integer")
     return float(tol), int(maxiter)
@@ -575,7 +580,7 @@ def solve_effective(
         raise InputError(f"labels: phase index {lo} must be >= 0")
     k, mu = _check_moduli(bulk, shear, hi)
     dx, dy = _check_pixel_size(pixel_size)
-    tol, maxiter = _check_solver(tol, maxiter)
+    tol, maxiter = check_solver(tol, maxiter)
     if isinstance(refine, bool) or not isinstance(refine, (int, np.integer)) or refine < 1:
         raise InputError(f"refine={refine!r} must be a positive integer")
 

@@ -194,8 +194,9 @@ def _pscm_dict(est) -> dict:
     return {"C": d["C"], "k": d["k"], "mu": d["mu"], "E": d["E"], "nu": d["nu"]}
 
 
-def _rel(a: float, b: float) -> float:
-    return (a - b) / b if b != 0 else (0.0 if a == 0 else float("inf"))
+def _rel(a: float, b: float) -> float | None:
+    """(a - b) / b; None (JSON null) when b is 0 and a is not: no relative difference is defined."""
+    return float((a - b) / b) if b != 0 else (0.0 if a == 0 else None)
 
 
 def _tensor_diff(C: np.ndarray, ref: np.ndarray) -> dict:
@@ -289,7 +290,7 @@ def run_case(
         and quotes the failing deck line. Completed stages stay in the checkpoint.
     """
     from . import checkpoint as ckpt
-    from .api import case_phase_map
+    from .api import case_phase_map, preflight
     from .calibration import cache_dir
     from .engine import mpi_comm
     from .loading import LoadProtocol
@@ -308,7 +309,7 @@ def run_case(
     t_all = time.perf_counter()
 
     t0 = time.perf_counter()
-    pmap = case_phase_map(case)
+    pmap = case_phase_map(case, require_solid=True)
     timing["image"] = time.perf_counter() - t0
 
     # -- the checkpoint: read (resume) or start; rank 0 reads and writes, every rank gets the state
@@ -318,6 +319,8 @@ def run_case(
         particles = previous.identity["particles"] if particles is None else particles
         seed = previous.identity["seed"] if seed is None else seed
     spec = case.packing_spec(particles=particles, seed=seed)
+    # solid pixels and memory for spec.n disks: decided before any packing or run folder
+    preflight(case, spec, [pmap.fractions[n] for n in case.phase_names], particles=particles, comm=comm)
     ident = ckpt.identity(case, pmap, spec, protocol, ranks=comm.Get_size())
     if previous is not None:
         with together(comm):  # same data on every rank: all raise or none, and rank 0 reports it
@@ -454,7 +457,12 @@ def _run_stages(
         # calibration packing of the same size as this one (the response per Kr has a size effect)
         with _stage("calibration"):
             cal = calibrate_case(
-                case, particles=min(spec.n, 16000), r_mean=tagged.mean_radius, cache=cache, comm=comm
+                case,
+                particles=min(spec.n, 16000),
+                r_mean=tagged.mean_radius,
+                cache=cache,
+                comm=comm,
+                phase_map=pmap,
             )
         origin = "from cache" if cal.cached else "measured"
         state.calibration = cal
