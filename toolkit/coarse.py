@@ -22,11 +22,12 @@ Method
   element: the affine (Voigt) stiffness of the bonds whose midpoints lie in it,
   C = (1 / A_e) sum L^2 (Kr a a^T + Ks b b^T), a the normal and b the shear strain of a bond of
   direction n (Voigt, engineering shear). Phases, pores (empty elements) and contrasts enter
-  through the bonds themselves; no phase moduli are needed. Every element is floored at 1e-6 of
-  the mean element stiffness, so the operator is never singular beyond the translations (an
-  element with one bond, or none, is). Assembled identically on every rank
-  from one reduction of 6 numbers per element, factorised once (sparse LU, one node pinned: the
-  periodic problem is defined up to a translation) and used by every relaxation of a run.
+  through the bonds themselves; no phase moduli are needed. An element's smallest eigenvalue is
+  raised to 1e-6 of the mean element stiffness where it is below (an element with one bond, or
+  none, is singular), so the operator is never singular beyond the translations. Assembled
+  identically on every rank from one reduction of 6 numbers per element, factorised once (sparse
+  LU, one node pinned: the periodic problem is defined up to a translation) and used by every
+  relaxation of a run.
 - **Correction.** The elastic residual (forces and torques plus the damping force, one ``run 0``) is
   restricted to the nodes (P^T r, one reduction of 2 numbers per node), the coarse problem solved,
   and the prolonged step d = P U taken with the exact line-search length
@@ -52,7 +53,7 @@ __all__ = ["CoarseGrid", "coarse_grid", "Correction", "correct"]
 #: Gauss points of the 2 x 2 rule on [0, 1]
 _GAUSS = 0.5 + 0.5 * np.array([-1.0, 1.0]) / np.sqrt(3.0)
 
-#: floor of every element's stiffness, relative to the mean element stiffness (see coarse_grid)
+#: floor of every element's smallest eigenvalue, relative to the mean element stiffness (coarse_grid)
 FLOOR = 1e-6
 
 
@@ -78,7 +79,7 @@ class CoarseGrid:
         Affine (Voigt) stiffness of the bonds of every element e = ix * ny + iy, Pa per unit
         thickness (Voigt xx, yy, xy, engineering shear).
     stiffness : scipy.sparse matrix
-        The coarse operator (elements floored at ``FLOOR`` of the mean stiffness), (2 nx ny,
+        The coarse operator (element eigenvalues floored at ``FLOOR`` of the mean), (2 nx ny,
         2 nx ny), N/m per unit thickness; dof 2a, 2a+1 are the x, y displacements of node
         a = ix * ny + iy. Its only zero modes are the two translations.
     """
@@ -189,20 +190,23 @@ def coarse_grid(
     cmat = np.empty((nx * ny, 3, 3))
     for col, (i, j) in enumerate(upper):
         cmat[:, i, j] = cmat[:, j, i] = c[:, col]
-    # Every element's stiffness is floored at FLOOR x the mean element stiffness (isotropic). An
-    # element with too few bonds (one bond direction, or Ks = 0 on a line) or none (a pore) is
+    # An element with too few bonds (one bond direction, or Ks = 0 on a line) or none (a pore) is
     # singular, and so would be the whole operator beyond its two translations; whether a sparse LU
-    # then meets an exactly zero pivot depends on round-off (it did for one single-bond grid with
-    # numpy 2.4.6 / scipy 1.17.1 on one machine, not on another). With every element positive
-    # definite, the periodic Q1 operator (2 x 2 Gauss points: full integration, no hourglass modes)
-    # has only the two translations as zero modes, which the pinned node removes: the factorised
-    # operator is symmetric positive definite. The floor only sets how pores and mechanisms follow
-    # their neighbours (harmonically, 1e-6 of the mean stiffness: far below any phase contrast the
-    # method handles); the exact line search makes any coarse step a descent step.
+    # then meets an exactly zero pivot depends on round-off (it did for a single-bond grid with
+    # numpy 2.4.6 / scipy 1.17.1 on one machine, not on another). So every element's smallest
+    # eigenvalue is raised to FLOOR x the mean element stiffness where it is below (an isotropic
+    # addition; elements above the floor, i.e. every element of a bonded solid, are untouched).
+    # With every element positive definite, the periodic Q1 operator (2 x 2 Gauss points: full
+    # integration, no hourglass modes) has only the two translations as zero modes, which the
+    # pinned node removes: the factorised operator is symmetric positive definite. The floor only
+    # sets how pores and mechanisms follow their neighbours; the exact line search makes any coarse
+    # step a descent step.
     scale = float(np.mean(cmat[:, 0, 0] + cmat[:, 1, 1] + cmat[:, 2, 2])) / 3.0 if nx * ny else 0.0
     if not (np.isfinite(scale) and scale > 0.0):
         scale = 1.0  # no bonds at all: the operator is the floor alone (its right-hand sides are zero)
-    floored = cmat + FLOOR * scale * np.eye(3)
+    lowest = np.linalg.eigvalsh(cmat)[:, 0]
+    raise_by = np.maximum(FLOOR * scale - lowest, 0.0)
+    floored = cmat + raise_by[:, None, None] * np.eye(3)
     ke = np.zeros((nx * ny, 8, 8))
     for gx in _GAUSS:
         for gy in _GAUSS:
