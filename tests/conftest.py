@@ -38,6 +38,18 @@ value = 1
 """
 
 
+def set_dataset(name: str, index, value):
+    """An edit of an open HDF5 file: ``name[index] = value`` (the dataset rewritten whole)."""
+
+    def edit(h5):
+        data = h5[name][()]
+        data[index] = value
+        del h5[name]
+        h5[name] = data
+
+    return edit
+
+
 def make_fig2_case(folder: Path, text: str = FIG2_CASE) -> Path:
     """Write ``folder/case.toml`` (``text``) beside a copy of the Fig. 2 image; return its path."""
     folder.mkdir(parents=True, exist_ok=True)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import FIG2_CASE, make_fig2_case
+from conftest import set_dataset as set_value
 
 
 def snapshot(folder: Path) -> dict[str, str]:
@@ -93,16 +94,6 @@ def coefficients(tmp: Path, text: str = "Kr = 1e9\nKs = 2e8\nKb = 1e-3") -> Path
     path = tmp / "coeffs.toml"
     path.write_text(f"[coefficients.quartz]\n{text}\n")
     return path
-
-
-def set_value(name, index, value):
-    def edit(h5):
-        data = h5[name][()]
-        data[index] = value
-        del h5[name]
-        h5[name] = data
-
-    return edit
 
 
 def load_args(tmp: Path, edit=None, coeff_text=None, *extra) -> list:

@@ -19,43 +19,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import FIG2_CASE, make_fig2_case
 
 from toolkit import decks, engine
 from toolkit.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
-IMAGE = REPO / "examples" / "fig2" / "fig2.txt"
 BIN = Path(sys.executable).parent
-CASE = """\
-name = "paths"
-
-[sample]
-size = [0.004, 0.004]
-
-[image]
-path = "fig2.txt"
-
-[packing]
-particles = 600
-seed = 3
-
-[phases.matrix]
-mineral = "illite"
-value = 0
-
-[phases.grain]
-mineral = "quartz"
-value = 1
-"""
+CASE = FIG2_CASE.replace('name = "resume"', 'name = "paths"')
 #: folder names a new user may well have: spaces, accents, a quote, a dollar, a non-Latin script
 HOSTILE = ("my run ü", "ça va", "it's $HOME", "данные")
 
 
 def make_case(folder: Path) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / "fig2.txt").write_text(IMAGE.read_text())
-    (folder / "case.toml").write_text(CASE)
-    return folder / "case.toml"
+    return make_fig2_case(folder, CASE)
 
 
 def rel(a, b) -> float:

@@ -16,6 +16,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import set_dataset as _set
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -38,16 +39,6 @@ def packing_file(tmp_path):
     path = tmp_path / "packing.h5"
     save_packing(path, lattice())
     return path
-
-
-def _set(name, index, value):
-    def edit(h5):
-        data = h5[name][()]
-        data[index] = value
-        del h5[name]
-        h5[name] = data
-
-    return edit
 
 
 def _replace(name, data):
@@ -441,4 +432,3 @@ def test_under_mpirun_a_bad_block_on_either_rank_gives_the_one_rank_message(pack
     lines = _error_lines(done.stderr, "load")
     assert done.returncode == 2 and len(lines) == 1, done.stderr
     assert "dataset 'bonds' row 40: disk index 99 out of range [0, 16)" in lines[0]
-
