@@ -283,3 +283,40 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(cli, tmp_path, monkeypa
     assert "Traceback" not in err
     assert re.search(row.pattern, lines[0]), (row.pattern, lines[0])
     assert snapshot(tmp_path) == before
+
+
+#: rows run again as a real command under mpirun: options, case values, files and outputs, each
+#: checked on every rank or on rank 0 only (the ways an MPI run can refuse an input)
+MPI_ROWS = [
+    "calibrate-particles-zero",
+    "particles-memory",
+    "ftol-nan",
+    "all-void-run",
+    "packing-bond-out-of-range",
+    "coefficients-1e300",
+    "run-previous",
+    "unknown-option",
+]
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_under_mpirun_bad_input_is_one_line_exit_2_on_every_rank(
+    cli_subprocess, tmp_path, monkeypatch, ranks
+):
+    """No hang (a timeout fails the test), exit 2, one line printed once, nothing written."""
+    import re
+
+    rows = {r.id: r for r in ROWS}
+    for name in MPI_ROWS:
+        folder = tmp_path / name
+        folder.mkdir()
+        monkeypatch.chdir(folder)
+        monkeypatch.setenv("RVE_TOOLKIT_CACHE", str(folder / "cache"))
+        argv = rows[name].argv(folder)
+        before = snapshot(folder)
+        proc = cli_subprocess(*argv, ranks=ranks, timeout=120, cwd=folder)
+        lines = proc.stderr.splitlines()
+        assert proc.returncode == 2 and proc.stdout == "", (name, proc.returncode, proc.stderr[-2000:])
+        assert len(lines) == 1 and re.search(rows[name].pattern, lines[0]), (name, proc.stderr[-2000:])
+        assert snapshot(folder) == before, name

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import EngineError, InputError, ParameterError, ToolkitError, ToolkitWarning
-from .parallel import abort_on_uncaught, is_root, report_error, say, under_mpi
+from .parallel import abort_on_uncaught, is_root, open_error_channel, report_error, say, under_mpi
 
 __all__ = ["main", "build_parser"]
 
@@ -648,6 +648,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.simplefilter("always", ToolkitWarning)
     if under_mpi():  # an uncaught exception (a bug) on one rank must not leave the others waiting
         abort_on_uncaught()
+        open_error_channel()  # collective: every rank starts here
     try:
         return int(args.func(args) or 0)
     except InputError as exc:  # under MPI, an error only this rank holds ends every rank

@@ -16,9 +16,12 @@ cluster allocation burns). Two layers prevent it:
    *shared* (:func:`is_shared`): every rank holds it, so rank 0 alone reports it and all ranks
    return normally.
 2. The safety net. An error that is not shared may be known to this rank only, while the others
-   sit in a collective: :func:`report_error` then prints its one line from this rank and aborts
-   every rank (``MPI_Abort``) with the exit status; :func:`abort_on_uncaught` does the same for
-   an uncaught exception (a bug), through mpi4py's own abort-at-exit.
+   sit in a collective. :func:`report_error` first waits a few seconds for every rank to fail as
+   well (a check each rank made the same way; a non-blocking barrier on a communicator of its own,
+   :func:`all_failed`): then rank 0 reports it and all return. Otherwise it prints its one line
+   from this rank and aborts every rank (``MPI_Abort``) with the exit status;
+   :func:`abort_on_uncaught` does the same for an uncaught exception (a bug), through mpi4py's
+   own abort-at-exit.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ __all__ = [
     "mark_shared",
     "world_size",
     "report_error",
+    "open_error_channel",
+    "all_failed",
     "abort_on_uncaught",
 ]
 
@@ -201,6 +206,7 @@ def _abort_all(line: str | None, code: int) -> None:
         print(line, file=sys.stderr, flush=True)
     sys.stdout.flush()
     sys.stderr.flush()
+    time.sleep(0.2)  # let the launcher forward the line before the abort tears the job down
     # MPICH prints "Abort(2) on node 1 (rank 1 in comm 0): application called MPI_Abort(...)" on
     # the aborting process's stderr: the user has the one line already
     devnull = os.open(os.devnull, os.O_WRONLY)
@@ -208,14 +214,55 @@ def _abort_all(line: str | None, code: int) -> None:
     mpi.COMM_WORLD.Abort(code)
 
 
+#: Seconds a failing rank waits for every other rank to fail too (:func:`all_failed`)
+AGREE_SECONDS = 5.0
+
+_channel = None  # a duplicate of the world communicator used only to agree that every rank failed
+
+
+def open_error_channel() -> None:
+    """Collective over MPI's world, once, at start-up of every rank (the CLI's ``main``).
+
+    Duplicates the world communicator for :func:`all_failed` alone, so its barrier can never match
+    a collective of the work (a rank still inside one simply never joins it).
+    """
+    global _channel
+    if _channel is None:
+        from mpi4py import MPI
+
+        if MPI.COMM_WORLD.Get_size() > 1:
+            _channel = MPI.COMM_WORLD.Dup()
+
+
+def all_failed(seconds: float | None = None) -> bool:
+    """True when every rank has failed too, within ``seconds`` (default :data:`AGREE_SECONDS`).
+
+    A bad input checked the same way on every rank (an option, a case value) fails on all of them
+    at the same point without any collective between: they meet in a non-blocking barrier on the
+    error channel, and the error is then as good as shared (rank 0 reports it, every rank exits
+    normally, no abort that could drop the line). A rank whose error the others do not share
+    waits ``seconds`` for nothing and then takes the abort path.
+    """
+    if _channel is None:
+        return False
+    request = _channel.Ibarrier()
+    deadline = time.monotonic() + (AGREE_SECONDS if seconds is None else seconds)
+    while not request.Test():
+        if time.monotonic() > deadline:
+            return False  # the request stays pending: every rank is about to be aborted
+        time.sleep(0.005)
+    return True
+
+
 def report_error(line: str, exc: BaseException, code: int) -> int:
     """Report ``exc`` as the one ``line`` on stderr; return the exit status ``code``.
 
-    Without MPI, or when every rank holds the error (:func:`is_shared`), rank 0 prints and every
-    rank returns. Otherwise the error may be this rank's alone while the others wait in a
+    Without MPI, when every rank holds the error (:func:`is_shared`), or when every rank failed
+    (:func:`all_failed`: a check every rank made the same way), rank 0 prints and every rank
+    returns. Otherwise the error may be this rank's alone while the others wait in a
     collective: this rank prints the line and aborts all ranks with ``code`` (no return).
     """
-    if world_size() == 1 or is_shared(exc):
+    if world_size() == 1 or is_shared(exc) or all_failed():
         if is_root():
             print(line, file=sys.stderr, flush=True)
         return code
