@@ -71,6 +71,12 @@ def case_with(*edits: tuple[str, str]) -> Callable[[Path], Path]:
     return make
 
 
+def written(path: Path, data, argv: list) -> list:
+    """Write ``data`` (text or bytes) to ``path``; return ``argv``."""
+    (path.write_bytes if isinstance(data, bytes) else path.write_text)(data)
+    return argv
+
+
 def case(tmp: Path) -> Path:
     return make_fig2_case(tmp / "case")
 
@@ -260,6 +266,51 @@ ROWS = [
     Row("run-into-a-packing-folder", existing("run", "packing.png"), r"packing\.png: exists"),
     Row("run-previous", previous_run_folder, r"holds a previous run .*--resume"),
     Row("image2text-onto-itself", image2text_onto_itself, r"in\.txt: is the input file"),
+    Row(
+        "image2text-read-only",
+        lambda t: [*image2text_onto_itself(t)[:2], "/sys/o.txt"],
+        r"/sys/o\.txt: cannot write",
+    ),
+    Row(
+        "resume-a-file",
+        lambda t: written(t / "f", "x", ["run", case(t), "--resume", t / "f"]),
+        r"\(--resume\): is a file",
+    ),
+    Row(
+        "case-output-dir-read-only",
+        on_case("pack", edits=[("[sample]", '[output]\ndir = "/sys/x"\n\n[sample]')]),
+        r"/sys",
+    ),
+    # more case files and values
+    Row("case-empty", lambda t: written(t / "e.toml", "", ["pscm", t / "e.toml"]), r"e\.toml: no phases"),
+    Row(
+        "case-binary",
+        lambda t: written(t / "b.toml", b"\x00\xff\xfe", ["pscm", t / "b.toml"]),
+        r"b\.toml.*UTF-8",
+    ),
+    Row(
+        "case-huge",
+        lambda t: written(t / "h.toml", "# x\n" * 300000, ["pscm", t / "h.toml"]),
+        r"h\.toml.*larger",
+    ),
+    Row("G-zero", on_case("pscm", edits=[('mineral = "quartz"', "K = 1e9\nG = 0")]), r"grain.*G=0"),
+    Row(
+        "void-with-moduli",
+        on_case("pscm", edits=[('mineral = "quartz"', "void = true\nE = 1e9\nnu = 0.2")]),
+        r"void",
+    ),
+    Row(
+        "unknown-table",
+        on_case("pscm", edits=[("[sample]", "[foo]\nx = 1\n\n[sample]")]),
+        r"unknown key 'foo'",
+    ),
+    Row("study-tolerance-negative", on_case("study", "--tolerance", "-1"), r"--tolerance=-1"),
+    Row("load-strain-large", lambda t: load_args(t, None, None, "--strain", "0.5"), r"--strain=0\.5"),
+    Row(
+        "load-a-case-as-packing",
+        lambda t: ["load", case(t), "--coefficients", coefficients(t)],
+        r"not a readable HDF5",
+    ),
 ]
 
 

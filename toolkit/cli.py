@@ -32,12 +32,15 @@ def _case_inputs(case) -> list[Path]:
     return inputs
 
 
-def _destination(args, folder: Path, names, *, inputs=(), hint: str = "", comm=None) -> list[Path]:
+def _destination(
+    args, folder: Path, names, *, inputs=(), hint: str = "", comm=None, option: str | None = None
+) -> list[Path]:
     """Check where a command writes before it computes (rank 0 checks, every rank gets the verdict)."""
     from .destinations import check_destination
     from .parallel import root_only
 
-    option = "--out" if getattr(args, "out", None) else "the case's output folder"
+    if option is None:
+        option = "--out" if getattr(args, "out", None) else "the case's output folder"
     overwrite = bool(getattr(args, "overwrite", False))
     def check() -> list[Path]:
         return check_destination(folder, names, overwrite=overwrite, inputs=inputs, option=option, hint=hint)
@@ -265,7 +268,9 @@ def cmd_run(args) -> int:
         out_dir = Path(comm.bcast(str(out_dir) if out_dir else None, root=0))
     # where the run writes, checked before it computes: the previous run in --out stays whole until
     # the new run's first stage is done (run_case replaces it then)
-    _destination(args, out_dir, [] if resume else RUN_OUTPUTS, inputs=_case_inputs(case), comm=comm)
+    option = "--resume" if resume else None
+    names = [] if resume else RUN_OUTPUTS
+    _destination(args, out_dir, names, inputs=_case_inputs(case), comm=comm, option=option)
     store = out_dir / CHECKPOINT_FILE
     found = store.absolute()  # checked in the SIGINT handler, which may run while a deck runs in its folder
     again = shlex.join(["rve-toolkit", "run", str(args.case), "--resume", str(out_dir)])  # to copy: quoted

@@ -55,8 +55,7 @@ def _nearest_existing(folder: Path) -> Path:
         here = here.parent
 
 
-def _check_writable_folder(folder: Path, option: str) -> None:
-    where = f"{folder} ({option})" if option else str(folder)
+def _check_writable_folder(folder: Path, where: str) -> None:
     try:
         exists = folder.exists()
     except (OSError, RuntimeError) as exc:  # a symlink loop, a name too long
@@ -107,7 +106,7 @@ def check_destination(
         One line naming the path and what is wrong.
     """
     folder = Path(folder)
-    _check_writable_folder(folder, option)
+    _check_writable_folder(folder, f"{folder} ({option})" if option else str(folder))
     paths = [folder / name for name in names]
     for path in paths:
         for source in inputs:
@@ -142,6 +141,7 @@ def check_file_destination(
     parent = path.parent
     if not parent.is_dir():
         raise OutputError(f"{path}: cannot write output: folder {parent} does not exist")
+    _check_writable_folder(parent, str(path))  # the message names the file the user gave
     return check_destination(parent, [path.name], overwrite=overwrite, inputs=inputs, option="")[0]
 
 
