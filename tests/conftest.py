@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import subprocess
@@ -36,6 +37,19 @@ value = 0
 mineral = "quartz"
 value = 1
 """
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    """Every entry below ``folder``: a file's SHA-1, a folder '/', a symlink its target."""
+    out = {}
+    for path in sorted(folder.rglob("*")):
+        if path.is_symlink():
+            out[str(path.relative_to(folder))] = "->" + os.readlink(path)
+        elif path.is_dir():
+            out[str(path.relative_to(folder))] = "/"
+        elif path.is_file():
+            out[str(path.relative_to(folder))] = hashlib.sha1(path.read_bytes()).hexdigest()
+    return out
 
 
 def set_dataset(name: str, index, value):

@@ -12,28 +12,14 @@ test_parameters, test_destinations, test_mpi_errors); this one is the user's vie
 
 from __future__ import annotations
 
-import hashlib
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FIG2_CASE, make_fig2_case
+from conftest import FIG2_CASE, make_fig2_case, snapshot
 from conftest import set_dataset as set_value
-
-
-def snapshot(folder: Path) -> dict[str, str]:
-    out = {}
-    for path in sorted(folder.rglob("*")):
-        if path.is_symlink():
-            out[str(path.relative_to(folder))] = "->" + os.readlink(path)
-        elif path.is_dir():
-            out[str(path.relative_to(folder))] = "/"
-        elif path.is_file():
-            out[str(path.relative_to(folder))] = hashlib.sha1(path.read_bytes()).hexdigest()
-    return out
 
 
 @pytest.fixture

@@ -6,24 +6,15 @@ before any of them runs. Nothing here needs LAMMPS."""
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 
 import pytest
 from conftest import make_fig2_case as make_case
+from conftest import snapshot
 
 from toolkit.destinations import check_destination, check_file_destination, created_folder
 from toolkit.errors import EngineError, OutputError
-
-
-def snapshot(folder: Path) -> dict[str, str]:
-    """Every file below ``folder`` with the digest of its bytes (folders as '/')."""
-    out = {}
-    for path in sorted(folder.rglob("*")):
-        key = str(path.relative_to(folder))
-        out[key] = "/" if path.is_dir() else hashlib.sha1(path.read_bytes()).hexdigest()
-    return out
 
 
 @pytest.fixture
