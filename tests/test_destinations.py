@@ -13,7 +13,7 @@ import pytest
 from conftest import make_fig2_case as make_case
 from conftest import snapshot
 
-from toolkit.destinations import check_destination, check_file_destination, created_folder
+from toolkit.destinations import check_destination, check_file_destination
 from toolkit.errors import EngineError, OutputError
 
 
@@ -90,20 +90,6 @@ def test_a_file_or_an_unwritable_place_is_refused(tmp_path):
     with pytest.raises(OutputError, match="is a folder; give a file name"):
         check_file_destination(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "loop"]  # no probe left behind
-
-
-def test_created_folder_is_removed_on_failure_only_while_empty(tmp_path):
-    with pytest.raises(RuntimeError), created_folder(tmp_path / "a" / "b" / "c"):
-        raise RuntimeError
-    assert list(tmp_path.iterdir()) == []  # the three folders it made are gone
-    with pytest.raises(RuntimeError), created_folder(tmp_path / "a" / "b") as folder:
-        (folder / "kept.txt").write_text("work")
-        raise RuntimeError
-    assert (tmp_path / "a" / "b" / "kept.txt").read_text() == "work"
-    (tmp_path / "old").mkdir()
-    with pytest.raises(RuntimeError), created_folder(tmp_path / "old"):
-        raise RuntimeError
-    assert (tmp_path / "old").is_dir()  # it was there before: never removed
 
 
 # -- the commands --------------------------------------------------------------------------------

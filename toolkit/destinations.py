@@ -10,24 +10,21 @@ One rule for every command that writes files (``inspect``, ``image2text``, ``pac
 - all of it is decided before the first costly stage, so a bad destination costs nothing and a
   refused command leaves nothing behind.
 
-:func:`check_destination` is that check. :func:`created_folder` makes an output folder and removes
-it again (with the parents it made) if the command fails before writing anything into it, so a
-failed command leaves no empty folders.
+:func:`check_destination` is that check (:func:`check_file_destination` for one named output file).
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import stat
 import tempfile
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from .errors import OutputError
 from .inputs import path_reason
 
-__all__ = ["check_destination", "check_file_destination", "created_folder", "same_file"]
+__all__ = ["check_destination", "check_file_destination", "same_file"]
 
 
 def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
@@ -143,26 +140,3 @@ def check_file_destination(
         raise OutputError(f"{path}: cannot write output: folder {parent} does not exist")
     _check_writable_folder(parent, str(path))  # the message names the file the user gave
     return check_destination(parent, [path.name], overwrite=overwrite, inputs=inputs, option="")[0]
-
-
-@contextlib.contextmanager
-def created_folder(folder: str | os.PathLike) -> Iterator[Path]:
-    """Make ``folder`` (and its parents); if the body raises while it is still empty, remove it.
-
-    Only the folders made here are removed, and only while empty: nothing the body wrote, and
-    nothing that was there before, is ever deleted.
-    """
-    folder = Path(folder)
-    made: list[Path] = []
-    here = folder
-    while not here.exists() and here.parent != here:
-        made.append(here)
-        here = here.parent
-    folder.mkdir(parents=True, exist_ok=True)
-    try:
-        yield folder
-    except BaseException:
-        for path in made:  # deepest first
-            with contextlib.suppress(OSError):
-                path.rmdir()  # fails (and stops nothing) when not empty
-        raise
