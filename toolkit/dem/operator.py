@@ -82,6 +82,7 @@ __all__ = [
     "load_vector",
     "bond_forces",
     "stress",
+    "factorise",
     "solve",
     "static_tensor",
 ]
@@ -214,11 +215,11 @@ def stress(op: StaticOperator, w: np.ndarray, strain) -> np.ndarray:
     )
 
 
-def solve(op: StaticOperator, strains, *, pin: int = 0) -> list[np.ndarray]:
-    """The fluctuations w (3 N,) of K w = f for each strain in ``strains``: one ``splu`` for all.
+def factorise(op: StaticOperator, *, pin: int = 0):
+    """One sparse factorisation of K with the two rigid translations removed: (lu, kept DOFs).
 
-    The two rigid translations are removed by fixing ux, uy of disk ``pin`` (w = 0 there); the
-    reduced matrix is then positive definite on a connected packing with Kb > 0. Serial, direct.
+    The translations are removed by fixing ux, uy of disk ``pin``; the reduced matrix is then
+    positive definite on a connected packing with Kb > 0. ``lu.solve(f[keep])`` gives w[keep].
     """
     import scipy.sparse.linalg as spla
 
@@ -232,6 +233,12 @@ def solve(op: StaticOperator, strains, *, pin: int = 0) -> list[np.ndarray]:
         diag_pivot_thresh=0.0,
         options={"SymmetricMode": True},
     )
+    return lu, keep
+
+
+def solve(op: StaticOperator, strains, *, pin: int = 0) -> list[np.ndarray]:
+    """The fluctuations w (3 N,) of K w = f for each strain in ``strains``: one factorisation for all."""
+    lu, keep = factorise(op, pin=pin)
     out = []
     for e in strains:
         w = np.zeros(op.size)
