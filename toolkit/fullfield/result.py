@@ -10,14 +10,17 @@ API, the CLI and the report read it, and none of them needs the staggered grid o
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from toolkit import elastic
 from toolkit._util import json_number
 
-__all__ = ["FullFieldResult"]
+__all__ = ["CASES", "FullFieldResult"]
+
+#: Load cases in column order of C: unit E_xx, unit E_yy, unit engineering shear gamma_xy.
+CASES = ("exx", "eyy", "gxy")
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,29 @@ class FullFieldResult:
     plane: str | None = None
     refine: int = 1
     meta: dict = field(default_factory=dict)
+
+    @classmethod
+    def combine(cls, parts) -> FullFieldResult:
+        """One result of parts that each solved some of the load cases (:func:`solve_effective`'s
+        ``cases``): each column from the part that solved it, seconds the longest part's (they ran
+        side by side). The parts must be of the same image and settings."""
+        parts = list(parts)
+        first = parts[0]
+        C = np.full((3, 3), np.nan)
+        iterations: dict[str, int] = {}
+        residual: dict[str, float] = {}
+        for part in parts:
+            for case, its in part.iterations.items():
+                j = CASES.index(case)
+                C[:, j] = part.C[:, j]
+                iterations[case], residual[case] = its, part.residual[case]
+        return replace(
+            first,
+            C=C,
+            iterations={c: iterations[c] for c in CASES if c in iterations},
+            residual={c: residual[c] for c in CASES if c in residual},
+            seconds=max(p.seconds for p in parts),
+        )
 
     @property
     def k(self) -> float:

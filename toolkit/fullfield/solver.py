@@ -92,7 +92,7 @@ import numpy as np
 import scipy.fft
 
 from toolkit.errors import ConvergenceError, InputError, ParameterError
-from toolkit.fullfield.result import FullFieldResult
+from toolkit.fullfield.result import CASES, FullFieldResult
 from toolkit.inputs.params import FULLFIELD_TOL_RANGE
 
 __all__ = [
@@ -107,8 +107,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Load cases in column order of C: unit E_xx, unit E_yy, unit engineering shear gamma_xy.
-CASES = ("exx", "eyy", "gxy")
 #: Default relative tolerance on the equilibrium residual ||b - A u|| / ||b||.
 DEFAULT_TOL = 1e-8
 #: Default iteration limit per load case.
@@ -224,7 +222,10 @@ class _Grid:
     the bottom row), ``u[1]`` u_y on its bottom face. Moduli are scaled by ``scale`` (Pa).
     """
 
-    def __init__(self, lab: np.ndarray, k: np.ndarray, mu: np.ndarray, dx: float, dy: float):
+    def __init__(
+        self, lab: np.ndarray, k: np.ndarray, mu: np.ndarray, dx: float, dy: float, workers: int = -1
+    ):
+        self.workers = workers  # FFT threads (scipy.fft); -1: every core
         present = np.bincount(lab.ravel(), minlength=k.size) > 0
         k0, mu0 = _geometric_mid(k[present]), _geometric_mid(mu[present])
         self.solid = k0 is not None or mu0 is not None
@@ -321,7 +322,7 @@ class _Grid:
 
     def precondition(self, r: np.ndarray) -> np.ndarray:
         """``A0^+ r``: the reference-medium Green operator, by FFT."""
-        rh = scipy.fft.rfft2(r, axes=(-2, -1), workers=-1)
+        rh = scipy.fft.rfft2(r, axes=(-2, -1), workers=self.workers)
         rx, ry = rh
         tx, ty = self._spectral
         np.multiply(self.gxy, ry, out=tx)
@@ -330,7 +331,7 @@ class _Grid:
         rx += tx
         ry *= self.gyy
         ry += ty
-        return scipy.fft.irfft2(rh, s=self.shape, axes=(-2, -1), workers=-1, overwrite_x=True)
+        return scipy.fft.irfft2(rh, s=self.shape, axes=(-2, -1), workers=self.workers, overwrite_x=True)
 
 
 def _forward(a: np.ndarray, axis: int, out: np.ndarray) -> None:
@@ -422,23 +423,27 @@ def _checked_inputs(labels, bulk, shear, pixel_size, tol, maxiter, refine):
     return raw, k, mu, (dx, dy), tol, maxiter
 
 
-def _image_grid(raw: np.ndarray, k: np.ndarray, mu: np.ndarray, dx: float, dy: float, refine) -> _Grid:
+def _image_grid(
+    raw: np.ndarray, k: np.ndarray, mu: np.ndarray, dx: float, dy: float, refine, workers: int = -1
+) -> _Grid:
     """The staggered grid of the image (rows flipped so y points up), each pixel ``refine x refine``."""
     lab = np.ascontiguousarray(raw[::-1], dtype=np.intp)  # array row a = a-th pixel row from the bottom
     if refine > 1:
         lab = np.repeat(np.repeat(lab, refine, axis=0), refine, axis=1)
-    return _Grid(lab, k, mu, dx, dy)
+    return _Grid(lab, k, mu, dx, dy, workers)
 
 
 def _solve_cases(
-    grid: _Grid, tol: float, maxiter: int
+    grid: _Grid, tol: float, maxiter: int, cases: Sequence[str] = CASES
 ) -> tuple[np.ndarray, dict[str, int], dict[str, float]]:
-    """The three load cases on ``grid``: C (3, 3) in Pa (column j = mean stress of ``CASES[j]``),
-    CG iterations and final relative residual per case."""
-    C = np.zeros((3, 3))
+    """The load ``cases`` on ``grid``: C (3, 3) in Pa (column j = mean stress of ``CASES[j]``; NaN
+    for a case not asked), CG iterations and final relative residual per case."""
+    C = np.full((3, 3), np.nan)
     iterations: dict[str, int] = {}
     residual: dict[str, float] = {}
     for j, case in enumerate(CASES):
+        if case not in cases:
+            continue
         E = _UNIT_STRAINS[case]
         if grid.solid:
             b = -grid.divergence(*grid.stress(None, E))
@@ -467,6 +472,8 @@ def solve_effective(
     maxiter: int = DEFAULT_MAXITER,
     refine: int = 1,
     plane: str | None = None,
+    cases: Sequence[str] = CASES,
+    workers: int = -1,
 ) -> FullFieldResult:
     """Effective 2D stiffness of a periodic pixel image (full-field, staggered grid, FFT-PCG).
 
@@ -491,6 +498,11 @@ def solve_effective(
         ``refine**2`` times the cost).
     plane : str, optional
         Plane interpretation of the moduli, recorded in the result.
+    cases : sequence of str, optional
+        The load cases to solve (default all three); the columns of the others are NaN, to be
+        filled by :meth:`FullFieldResult.combine` (the pipeline shares the cases among MPI ranks).
+    workers : int, optional
+        FFT threads (``scipy.fft``; -1: every core, 1 when each MPI rank solves its own case).
 
     Returns
     -------
@@ -527,8 +539,11 @@ def solve_effective(
     raw, k, mu, (dx, dy), tol, maxiter = _checked_inputs(
         labels, bulk, shear, pixel_size, tol, maxiter, refine
     )
-    grid = _image_grid(raw, k, mu, dx, dy, refine)
-    C, iterations, residual = _solve_cases(grid, tol, maxiter)
+    unknown = [c for c in cases if c not in CASES]
+    if unknown:
+        raise InputError(f"load case '{unknown[0]}' must be one of {', '.join(CASES)}")
+    grid = _image_grid(raw, k, mu, dx, dy, refine, workers)
+    C, iterations, residual = _solve_cases(grid, tol, maxiter, tuple(cases))
     return FullFieldResult(
         C=C,
         iterations=iterations,
@@ -551,6 +566,8 @@ def fullfield_phase_map(
     maxiter: int = DEFAULT_MAXITER,
     refine: int = 1,
     plane: str | None = None,
+    cases: Sequence[str] = CASES,
+    workers: int = -1,
 ) -> FullFieldResult:
     """:func:`solve_effective` on a :class:`toolkit.image.phase_map.PhaseMap` (its labels and pixel size).
 
@@ -571,4 +588,6 @@ def fullfield_phase_map(
         maxiter=maxiter,
         refine=refine,
         plane=plane,
+        cases=cases,
+        workers=workers,
     )

@@ -32,11 +32,12 @@ from toolkit.dem import tensor as dem_tensor
 from toolkit.dem.stress import CASES
 from toolkit.errors import CaseError, ConvergenceError, EngineError
 from toolkit.fullfield import solver
+from toolkit.fullfield.result import FullFieldResult
 from toolkit.inputs.case import PLANES, Case
 from toolkit.inputs.params import derived_seed
 from toolkit.meanfield.analytic import analytic_estimates
 from toolkit.mpi import reduce
-from toolkit.mpi.ranks import root_only, say
+from toolkit.mpi.ranks import root_only, say, together
 from toolkit.packing import generate, store
 from toolkit.pipeline.preflight import case_fractions, case_phase_map, check_solid, preflight
 
@@ -365,9 +366,24 @@ def mean_field(case: Case, report, cal):
 
 
 def full_field(case: Case, pmap, *, comm, t_all: float):
-    """The FFT reference on the pixel image with the case's target moduli."""
+    """The FFT reference on the pixel image with the case's target moduli.
+
+    The three load cases are independent solves of the same image: under MPI rank r solves
+    ``CASES[r::ranks]`` on one FFT thread and the ranks exchange their columns (three 3-vectors
+    and their iteration counts, not the fields), so two ranks take the time of two cases instead
+    of three, and no rank spins idle in a broadcast while another computes. An error on one rank
+    (a case that does not converge) is raised on every rank.
+    """
     bulk, shear = case.moduli_2d()
-    # one rank solves the image, the others receive it (the same answer, computed once)
-    ff = root_only(lambda: solver.fullfield_phase_map(pmap, bulk, shear), comm)
+    ranks = reduce.size(comm)
+    if ranks == 1:
+        ff = solver.fullfield_phase_map(pmap, bulk, shear)
+    else:
+        mine = CASES[reduce.rank(comm) :: ranks]
+        part = None
+        with together(comm):
+            if mine:
+                part = solver.fullfield_phase_map(pmap, bulk, shear, cases=mine, workers=1)
+        ff = FullFieldResult.combine([p for p in reduce.gather_all(part, comm) if p is not None])
     progress(f"[fullfield]   FFT reference on the pixel image  {elapsed(t_all)}")
     return ff

@@ -365,3 +365,25 @@ def test_cli_fullfield_without_an_image_exits_2(cli, tmp_path):
     (tmp_path / "c.toml").write_text('[phases.q]\nmineral = "quartz"\nfraction = 1.0\n')
     code, out, err = cli("fullfield", tmp_path / "c.toml")
     assert code == 2 and out == "" and err.count("\n") == 1 and "no [image]" in err
+
+
+def test_cases_solved_apart_and_combined_equal_the_whole_solve():
+    """The pipeline shares the load cases among MPI ranks: each case's solve does not depend on the
+    others, so the combined result equals the three-case solve bit for bit (same CG, same data)."""
+    from toolkit.fullfield.result import FullFieldResult
+
+    rng = np.random.default_rng(3)
+    lab = rng.integers(0, 3, size=(24, 20))
+    k, mu = [3.0, 1.0, 10.0], [1.0, 0.4, 6.0]
+    whole = solve_effective(lab, k, mu, pixel_size=(1.0, 1.3))
+    parts = [
+        solve_effective(lab, k, mu, pixel_size=(1.0, 1.3), cases=("exx", "gxy"), workers=1),
+        solve_effective(lab, k, mu, pixel_size=(1.0, 1.3), cases=("eyy",), workers=1),
+    ]
+    assert np.isnan(parts[1].C[:, 0]).all()
+    combined = FullFieldResult.combine(parts)
+    assert np.array_equal(combined.C, whole.C)
+    assert combined.iterations == whole.iterations
+    assert combined.residual == whole.residual
+    with pytest.raises(InputError, match="load case 'ezz'"):
+        solve_effective(lab, k, mu, cases=("ezz",))
