@@ -79,3 +79,16 @@ def test_root_only_without_mpi_is_a_plain_call():
     assert root_only(lambda: 41 + 1) == 42
     with pytest.raises(ZeroDivisionError):
         root_only(lambda: 1 / 0)
+
+
+@pytest.mark.mpi
+def test_verbose_log_lines_are_printed_by_rank_0_only(tmp_path):
+    """--verbose under mpirun: each log line once (every rank runs the same calls; only rank 0 prints)."""
+    from conftest import run_mpi_script
+
+    case = EXAMPLES / "two_phase" / "case.toml"
+    script = "import sys\nfrom toolkit import cli\nsys.exit(cli.main(sys.argv[1:]))\n"
+    proc = run_mpi_script(script, tmp_path, args=("--verbose", "fullfield", case, "--json"))
+    head = "toolkit.fullfield.solver: fullfield exx"
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith(head)]
+    assert len(lines) == 1, proc.stderr

@@ -42,9 +42,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if is_root():
             print(f"rve-toolkit: error: {exc}", file=sys.stderr)
         return 2
-    logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s"
-    )
+    # under MPI only rank 0 prints: the other ranks log nothing below an error (each rank runs the
+    # same calls, so --verbose would print every line once per rank)
+    level = logging.INFO if args.verbose else logging.WARNING
+    logging.basicConfig(level=level if is_root() else logging.ERROR, format="%(name)s: %(message)s")
     # the toolkit's own warnings (e.g. a phase with no pixels) are one-line messages for the user
     warnings.showwarning = _one_line_warning
     warnings.simplefilter("always", ToolkitWarning)
