@@ -1,5 +1,12 @@
 """How the load cases are applied and when a relaxation stops: :class:`LoadProtocol`.
 
+Two solvers, one physics (``LoadProtocol.solver``): ``"static"`` (the default for the linear
+load cases: the linearised bonded network solved as a sparse system, :mod:`toolkit.dem.solver`,
+the solved state written into LAMMPS, which judges it by ``run 0`` and measures the stress,
+:mod:`toolkit.dem.static_load`) and ``"dynamics"`` (damped relaxation, below). A scene the linear
+static solve does not model (``contacts``) is relaxed by dynamics whatever the choice
+(:func:`solver_for`).
+
 The protocol is what a caller chooses (strain amplitude, tolerances, damping fractions, coarse grid)
 and what a cache key or a checkpoint records (``asdict(protocol)``); the pipeline, the calibration
 and the CLI import it without the network operator or the LAMMPS driver, so it is its own module.
@@ -45,7 +52,10 @@ import numpy as np
 
 from toolkit.errors import ParameterError
 
-__all__ = ["LoadProtocol", "strains"]
+__all__ = ["SOLVERS", "LoadProtocol", "solver_for", "strains"]
+
+#: the solvers of the load cases (:attr:`LoadProtocol.solver`)
+SOLVERS = ("static", "dynamics")
 
 
 @dataclass(frozen=True)
@@ -83,6 +93,11 @@ class LoadProtocol:
         ~sqrt(N)).
     cycle : int
         Steps of damped dynamics between two coarse corrections.
+    solver : {"static", "dynamics"}
+        ``"static"``: solve the linearised network (K w = f) and let LAMMPS verify the solved state
+        (residual by ``run 0`` against ``force_tol``; damped dynamics finishes from it if it is
+        above); ``"dynamics"``: damped relaxation from the affine start. The damping, time step
+        and coarse-grid settings above apply to dynamics (and to a static state it must finish).
     """
 
     strain: float = 1e-4
@@ -97,6 +112,7 @@ class LoadProtocol:
     contacts: bool = False
     coarse: float = 4.0
     cycle: int = 50
+    solver: str = "static"
 
     def __post_init__(self):
         from toolkit.inputs.params import FORCE_TOL_RANGE, STRAIN_RANGE, TOL_RANGE, TOL_WHY, check_number
@@ -105,6 +121,8 @@ class LoadProtocol:
         if isinstance(self.strain, (int, float)) and not isinstance(self.strain, bool) and self.strain > hi:
             raise ParameterError("strain", self.strain, f"must be small (<= {hi:g}) for a linear response")
         check_number("strain", self.strain, lo, hi, why=" (strain amplitude)")
+        if self.solver not in SOLVERS:
+            raise ParameterError("solver", self.solver, f"must be one of {', '.join(SOLVERS)}")
         check_number("tol", self.tol, *TOL_RANGE, why=TOL_WHY)
         check_number("force_tol", self.force_tol, *FORCE_TOL_RANGE, why=" (residual force per bond force)")
         check_number("dt_safety", self.dt_safety, 0.0, 1.0, lo_open=True, hi_open=True)
@@ -128,6 +146,17 @@ class LoadProtocol:
     @property
     def step_limit(self) -> int:
         return -(-self.max_steps // self.check) * self.check
+
+
+def solver_for(protocol: LoadProtocol) -> tuple[str, str | None]:
+    """The solver the load cases run with, and why it is not the protocol's choice (else None).
+
+    ``contacts``: unbonded pairs interact through a pair style the linear static operator does not
+    hold, so the cases are relaxed by dynamics.
+    """
+    if protocol.solver == "static" and protocol.contacts:
+        return "dynamics", "contacts between unbonded disks are not in the linear static operator"
+    return protocol.solver, None
 
 
 def strains(protocol: LoadProtocol) -> tuple[float, ...]:

@@ -39,6 +39,7 @@ residuals) is over all ranks, so all ranks return the same :class:`~toolkit.dem.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import time
@@ -55,7 +56,17 @@ from toolkit.errors import ConvergenceError, EngineError, InputError
 from toolkit.mpi import reduce
 from toolkit.packing.model import Packing
 
-__all__ = ["setup_engine", "relax_case", "coarse_grid_of"]
+__all__ = [
+    "setup_engine",
+    "relax_case",
+    "begin_case",
+    "start_case",
+    "finish_case",
+    "blowups",
+    "case_result",
+    "measured_stress",
+    "coarse_grid_of",
+]
 
 log = logging.getLogger(__name__)
 
@@ -121,21 +132,76 @@ def relax_case(
         Step limit reached (message gives the residuals reached), or the run became unstable.
     """
     folder = Path(folder)
-    if grid is not None and dynamics is None:
-        raise InputError("relax_case: a coarse grid needs the run's dynamics (damping per atom type)")
+    t0, where = begin_case(engine, case, strain)
+    with blowups(protocol, where):
+        start_case(engine, folder, case, strain)
+        coarse_state = finish_case(engine, folder, protocol, grid=grid, dynamics=dynamics)
+    return case_result(engine, case, strain, protocol, t0, where, coarse_state)
+
+
+def begin_case(engine, case: str, strain: float) -> tuple[float, str]:
+    """Ready ``engine`` for a load case (its index variables deleted; collective): (start time, name)."""
     for name in ("case", "strain"):  # index variables: redefining needs a delete first
         engine.command(f"variable {name} delete", where="relax_case")
     reduce.barrier(engine.comm)
-    t0 = time.perf_counter()
-    where = f"load case {case} at strain {strain:+.3g}"
-    coarse_state = _run_decks(engine, folder, case, strain, protocol, grid, dynamics, where)
+    return time.perf_counter(), f"load case {case} at strain {strain:+.3g}"
+
+
+def start_case(engine, folder: Path, case: str, strain: float) -> None:
+    """``relax_start.lmp``: the unstrained reference restored, the strain applied through the box
+    (``remap``: every disk at its affine position; for gxy every disk rotated by -gxy/2)."""
+    engine.run_deck(Path(folder) / "relax_start.lmp", variables={"case": case, "strain": repr(float(strain))})
+
+
+def finish_case(engine, folder: Path, protocol: LoadProtocol, *, grid=None, dynamics=None) -> dict | None:
+    """Damped dynamics from the current state to the deck's stop criterion: the coarse-corrected
+    cycles when ``grid`` (:func:`_coarse_relax`; needs the run's ``dynamics``), then
+    ``relax_finish.lmp``. Returns what the cycles did, None without a grid."""
+    if grid is not None and dynamics is None:
+        raise InputError("relax_case: a coarse grid needs the run's dynamics (damping per atom type)")
+    coarse_state = _coarse_relax(engine, grid, dynamics, protocol) if grid is not None else None
+    engine.run_deck(Path(folder) / "relax_finish.lmp")
+    return coarse_state
+
+
+@contextlib.contextmanager
+def blowups(protocol: LoadProtocol, where: str):
+    """A LAMMPS error that means the disks flew apart (``_BLOWUP``) becomes a
+    :class:`~toolkit.errors.ConvergenceError` naming ``where``."""
+    try:
+        yield
+    except EngineError as exc:
+        if any(sign in str(exc) for sign in _BLOWUP):
+            raise ConvergenceError(
+                f"{where}: unstable (disks flew apart before the first check): {exc}; the time step is "
+                f"too large for the stiffest bond: lower dt_safety ({protocol.dt_safety})"
+            ) from exc
+        raise
+
+
+def case_result(
+    engine,
+    case: str,
+    strain: float,
+    protocol: LoadProtocol,
+    t0: float,
+    where: str,
+    coarse_state: dict | None,
+    **static,
+) -> LoadRun:
+    """The :class:`~toolkit.dem.stress.LoadRun` of a relaxation that just ended (collective): the
+    deck's variables checked (:func:`_check_converged`), the stress read from the per-atom virials.
+
+    ``static``: ``solver``, ``static_residual_force``, ``static_residual_torque`` of a static state
+    the relaxation finished from.
+    """
     reduce.barrier(engine.comm)
     seconds = time.perf_counter() - t0
     steps = engine.timestep - int(round(engine.variable("step0")))
     var = {name: engine.variable(name) for name in _RESULT_VARIABLES}
     _check_converged(var, steps, protocol, where)
     _log_relaxation(var, coarse_state, where)
-    sigma, check = _measured_stress(engine)
+    sigma, check = measured_stress(engine)
     return LoadRun(
         case=case,
         strain=float(strain),
@@ -146,30 +212,8 @@ def relax_case(
         stress=tuple(float(s) for s in sigma),
         pressure_check=check,
         seconds=seconds,
+        **static,
     )
-
-
-def _run_decks(
-    engine, folder: Path, case: str, strain: float, protocol: LoadProtocol, grid, dynamics, where: str
-) -> dict | None:
-    """The decks of one relaxation, with the coarse-corrected cycles in between when ``grid``.
-
-    Returns what the cycles did (:func:`_coarse_relax`), None without a grid. A LAMMPS error that
-    means the disks flew apart (``_BLOWUP``) becomes a :class:`~toolkit.errors.ConvergenceError`.
-    """
-    variables = {"case": case, "strain": repr(float(strain))}
-    try:
-        engine.run_deck(folder / "relax_start.lmp", variables=variables)
-        coarse_state = _coarse_relax(engine, grid, dynamics, protocol) if grid is not None else None
-        engine.run_deck(folder / "relax_finish.lmp")
-    except EngineError as exc:
-        if any(sign in str(exc) for sign in _BLOWUP):
-            raise ConvergenceError(
-                f"{where}: unstable (disks flew apart before the first check): {exc}; the time step is "
-                f"too large for the stiffest bond: lower dt_safety ({protocol.dt_safety})"
-            ) from exc
-        raise
-    return coarse_state
 
 
 def _check_converged(var: dict, steps: int, protocol: LoadProtocol, where: str) -> None:
@@ -208,7 +252,7 @@ def _log_relaxation(var: dict, coarse_state: dict | None, where: str) -> None:
         )
 
 
-def _measured_stress(engine) -> tuple[np.ndarray, float]:
+def measured_stress(engine) -> tuple[np.ndarray, float]:
     """The average stress (xx, yy, xy) from the per-atom virials, and its relative difference from
     LAMMPS's own ``compute pressure ... virial`` (a check of the reading; collective)."""
     nlocal = engine.nlocal()

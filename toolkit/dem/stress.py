@@ -175,19 +175,28 @@ class LoadRun:
     strain : float
         Signed strain applied (engineering shear for gxy).
     steps : int
-        Time steps to convergence.
+        Time steps of damped dynamics (0 for a static state LAMMPS accepted as it was).
     residual_force, residual_torque : float
         RMS elastic force and torque per disk at the end, relative to the typical bond force
-        (|strain| x mean Kr L) and to it times the mean radius.
-    stress_error : float
+        (|strain| x mean Kr L) and to it times the mean radius (LAMMPS's, the deck's ``res_f``,
+        ``res_t``).
+    stress_error : float or None
         Estimated remaining relative change of the average stress (geometric extrapolation of
-        its changes over the last two windows of checks).
+        its changes over the last two windows of checks); None for a static state that needed no
+        dynamics (no windows: its residuals say how far it is from equilibrium).
     stress : (3,) tuple
         Tension-positive average stress (xx, yy, xy), Pa, from per-atom virials.
     pressure_check : float
         Relative difference between ``stress`` and LAMMPS's global pressure tensor (sign flipped).
     seconds : float
-        Wall time of the run (read_data to the end), s.
+        Wall time of the run, s (for a static state: writing it into LAMMPS, ``run 0``, reading
+        the stress, and any dynamics after).
+    solver : {"dynamics", "static"}
+        What produced the state: damped relaxation from the affine start, or the static solve
+        (verified by LAMMPS; ``steps`` > 0 when damped dynamics had to finish from it).
+    static_residual_force, static_residual_torque : float or None
+        For a static run: LAMMPS's residuals (as above) of the solved state itself, before any
+        dynamics.
     """
 
     case: str
@@ -195,10 +204,13 @@ class LoadRun:
     steps: int
     residual_force: float
     residual_torque: float
-    stress_error: float
+    stress_error: float | None
     stress: tuple[float, float, float]
     pressure_check: float
     seconds: float
+    solver: str = "dynamics"
+    static_residual_force: float | None = None
+    static_residual_torque: float | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -211,7 +223,33 @@ class LoadRun:
             "stress": list(self.stress),
             "pressure_check": self.pressure_check,
             "seconds": self.seconds,
+            "solver": self.solver,
+            "static_residual_force": self.static_residual_force,
+            "static_residual_torque": self.static_residual_torque,
         }
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> LoadRun:
+        """The run of a :meth:`to_dict`; one written before the static solver (no ``solver`` key) was
+        a damped relaxation."""
+
+        def number(key: str) -> float | None:
+            return None if d.get(key) is None else float(d[key])
+
+        return cls(
+            case=str(d["case"]),
+            strain=float(d["strain"]),
+            steps=int(d["steps"]),
+            residual_force=float(d["residual_force"]),
+            residual_torque=float(d["residual_torque"]),
+            stress_error=number("stress_error"),
+            stress=tuple(float(s) for s in d["stress"]),
+            pressure_check=float(d["pressure_check"]),
+            seconds=float(d["seconds"]),
+            solver=str(d.get("solver", "dynamics")),
+            static_residual_force=number("static_residual_force"),
+            static_residual_torque=number("static_residual_torque"),
+        )
 
 
 @dataclass(frozen=True)
@@ -280,17 +318,31 @@ class EffectiveTensor:
     def seconds(self) -> dict[str, float]:
         return {c: sum(r.seconds for r in self.runs if r.case == c) for c in CASES}
 
+    @property
+    def solver(self) -> str:
+        """The solver the load cases ran with (``meta["solver"]``; a tensor without it: dynamics)."""
+        return str(self.meta.get("solver", "dynamics"))
+
     def residual(self) -> dict[str, dict[str, float]]:
-        """Worst final residuals per load case."""
+        """Worst final residuals per load case: ``force``, ``torque`` (LAMMPS's, at the end);
+        ``stress_error`` when a run has a dynamics estimate of it; ``static_force``,
+        ``static_torque`` (LAMMPS's residuals of the solved states) when a run was static."""
         out = {}
         for c in CASES:
             rs = [r for r in self.runs if r.case == c]
-            if rs:
-                out[c] = {
-                    "force": max(r.residual_force for r in rs),
-                    "torque": max(r.residual_torque for r in rs),
-                    "stress_error": max(r.stress_error for r in rs),
-                }
+            if not rs:
+                continue
+            out[c] = {
+                "force": max(r.residual_force for r in rs),
+                "torque": max(r.residual_torque for r in rs),
+            }
+            estimates = [r.stress_error for r in rs if r.stress_error is not None]
+            if estimates:
+                out[c]["stress_error"] = max(estimates)
+            static = [r for r in rs if r.static_residual_force is not None]
+            if static:
+                out[c]["static_force"] = max(r.static_residual_force for r in static)
+                out[c]["static_torque"] = max(r.static_residual_torque for r in static)
         return out
 
     def to_dict(self) -> dict:
@@ -306,6 +358,7 @@ class EffectiveTensor:
                 "anisotropy": self.anisotropy,
                 "positive_definite": self.positive_definite,
                 "plane": self.plane,
+                "solver": self.solver,
                 "reading": self.reading(),
                 "steps": self.steps(),
                 "residual": self.residual(),

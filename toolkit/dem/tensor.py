@@ -1,10 +1,15 @@
-"""The effective tensor of a bonded packing: six relaxations on one LAMMPS instance, one tensor.
+"""The effective tensor of a bonded packing: six load-case runs on one LAMMPS instance, one tensor.
 
 :func:`effective_tensor` writes a run folder (:mod:`toolkit.dem.run_folder`), runs the three load
-cases exx, eyy, gxy at +e and -e through the LAMMPS Python interface (:mod:`toolkit.dem.relax`),
-reads the stress from per-atom virials and returns an :class:`~toolkit.dem.stress.EffectiveTensor`.
-The six relaxations share one LAMMPS instance (one ``read_data``): ``relax_start.lmp`` restores the
-unstrained reference exactly before each, so relaxations already done (a checkpoint) can be skipped
+cases exx, eyy, gxy at +e and -e through the LAMMPS Python interface, reads the stress from
+per-atom virials and returns an :class:`~toolkit.dem.stress.EffectiveTensor`. Two solvers
+(``protocol.solver``, :mod:`toolkit.dem.protocol`): ``static`` (default) solves the linearised
+network once for all strains and LAMMPS verifies each solved state by ``run 0``
+(:mod:`toolkit.dem.static_load`; damped dynamics finishes a state it does not accept);
+``dynamics`` relaxes each case by damped dynamics (:mod:`toolkit.dem.relax`). A scene the static
+solve does not model falls back to dynamics, said once in the log and in ``meta["solver_reason"]``.
+The six runs share one LAMMPS instance (one ``read_data``): ``relax_start.lmp`` restores the
+unstrained reference exactly before each, so runs already done (a checkpoint) can be skipped
 without changing the others. :func:`run_case` is one relaxation on a fresh engine, what
 ``lmp -in load.lmp`` of the run folder does. Its own module because it is the DEM stage's entry point
 (the pipeline, the calibration and ``rve-toolkit load`` call it), above everything else in
@@ -24,14 +29,14 @@ import logging
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from toolkit.calibration.coefficients import Coefficients
-from toolkit.dem import relax
-from toolkit.dem.protocol import LoadProtocol, strains
+from toolkit.dem import relax, static_load
+from toolkit.dem.protocol import LoadProtocol, solver_for, strains
 from toolkit.dem.run_folder import remove_folder, temporary_folder, write_run_folder
 from toolkit.dem.stress import CASES, EffectiveTensor, LoadRun, stiffness_from_cases
 from toolkit.errors import InputError
@@ -71,7 +76,8 @@ def effective_tensor(
     coefficients : Coefficients
         Per-phase Kr, Ks, Kb (per unit thickness); bonds between phases use the series rule.
     protocol : LoadProtocol, optional
-        Strain amplitude, tolerance, damping... (defaults: < 0.1 % error in C).
+        Solver, strain amplitude, tolerances, damping... (defaults: the static solver, LAMMPS
+        verifying every solved state; < 0.1 % error in C by dynamics).
     out : path-like, optional
         Run folder to keep (deck, data file, system file, run_lmp.sh); default a temporary one,
         removed afterwards.
@@ -80,17 +86,20 @@ def effective_tensor(
     plane : {"strain", "stress"}
         Interpretation of the 2D moduli for the 3D reading in the result.
     progress : callable, optional
-        ``progress(run, done, total)`` after each relaxation (a :class:`LoadRun`; ``done`` of ``total``
-        relaxations finished), on every rank.
+        ``progress(run, done, total)`` after each load case and strain (a :class:`LoadRun`;
+        ``done`` of ``total`` finished), on every rank.
     completed : sequence of LoadRun, optional
-        Relaxations already done (a checkpoint of an interrupted run of the same packing, coefficients
-        and protocol): they are not run again. Each relaxation starts from the restored reference, so
+        Runs already done (a checkpoint of an interrupted run of the same packing, coefficients
+        and protocol): they are not run again. Each run starts from the restored reference, so
         skipping some does not change the others.
 
     Returns
     -------
     EffectiveTensor
-        C (Pa, Voigt xx yy xy, engineering shear), with per-run steps, residuals and timings.
+        C (Pa, Voigt xx yy xy, engineering shear), with per-run steps, residuals and timings;
+        ``meta["solver"]`` says which solver produced it (``meta["solver_reason"]`` why dynamics
+        ran when static was asked for), ``meta["static"]`` the static solver's costs and LAMMPS's
+        residuals of the solved states.
     """
     from toolkit.lammps.engine import mpi_comm
 
@@ -98,30 +107,47 @@ def effective_tensor(
     comm = comm if comm is not None else mpi_comm()
     packing = blocks.distribute(packing, comm)  # one mechanism: a block per rank (whole on one rank)
     _check_inputs(packing, cases)
+    t_all = time.perf_counter()
+    done = {(r.case, float(r.strain)): r for r in completed}
+    todo = [(c, float(e)) for c in cases for e in strains(protocol) if (c, float(e)) not in done]
+    method, reason = solver_for(protocol)
+    states = None
+    if method == "static" and todo:
+        states, reason = static_load.solve_states(packing, coefficients, todo, comm=comm)
+        method = "static" if states is not None else "dynamics"
+    if reason is not None:
+        log.info("load cases relaxed by damped dynamics: %s", reason)
     temporary = out is None
     folder = temporary_folder(comm) if temporary else Path(out)
+    t0 = time.perf_counter()
     try:
         dyn = write_run_folder(folder, packing, coefficients, protocol, comm=comm)
     except BaseException:
         if temporary:
             remove_folder(folder, comm)
         raise
+    folder_seconds = time.perf_counter() - t0
     t0 = time.perf_counter()
-    runs, setup_seconds = _load_cases(
-        packing, coefficients, folder, protocol, dyn, cases, completed, progress, comm, temporary=temporary
-    )
+    plan = _Plan(packing, coefficients, folder, protocol, dyn, cases, done, comm)
+    runs, setup_seconds = _load_cases(plan, states, progress, temporary=temporary)
     meta = {
         "protocol": asdict(protocol),
+        "solver": method,
+        "solver_reason": reason,
         "timestep": dyn.timestep,
         "omega_max": dyn.omega_max,
         "omega_max_bound": dyn.omega_bound,
         "n_disks": packing.n,
         "n_bonds": int(packing.n_bonds),
         "ranks": reduce.size(comm),
+        "seconds_run_folder": folder_seconds,
         "seconds_setup": setup_seconds,
         "seconds_total": time.perf_counter() - t0,
+        "seconds_all": time.perf_counter() - t_all,
         "run_folder": None if temporary else str(folder),
     }
+    if states is not None:
+        meta["static"] = states.meta()
     return EffectiveTensor(C=_stiffness(runs, cases, protocol), runs=tuple(runs), plane=plane, meta=meta)
 
 
@@ -134,66 +160,86 @@ def _check_inputs(packing: Packing, cases: tuple[str, ...]) -> None:
         raise InputError(f"load case '{unknown[0]}' must be one of {', '.join(CASES)}")
 
 
-def _load_cases(
-    packing: Packing,
-    coefficients: Coefficients,
-    folder: Path,
-    protocol: LoadProtocol,
-    dyn,
-    cases: tuple[str, ...],
-    completed: Sequence[LoadRun],
-    progress,
-    comm,
-    *,
-    temporary: bool,
-) -> tuple[list[LoadRun], float]:
-    """Every relaxation of ``cases`` in a written run folder, on one engine: (runs, setup seconds).
+@dataclass(frozen=True)
+class _Plan:
+    """What every run of one :func:`effective_tensor` shares: packing, folder, protocol, the runs done."""
 
-    The ``completed`` ones are reused, not run. A temporary ``folder`` is removed afterwards, also
-    on an error (after every rank has left LAMMPS when the error is shared by all ranks).
+    packing: Packing
+    coefficients: Coefficients
+    folder: Path
+    protocol: LoadProtocol
+    dyn: object
+    cases: tuple[str, ...]
+    done: dict
+    comm: object
+
+    def grid(self):
+        """The coarse grid of damped dynamics (None when ``protocol.coarse`` is 0; collective)."""
+        if self.protocol.coarse <= 0:
+            return None
+        return relax.coarse_grid_of(self.packing, self.coefficients, self.protocol, comm=self.comm)
+
+
+def _load_cases(plan: _Plan, states, progress, *, temporary: bool) -> tuple[list[LoadRun], float]:
+    """Every run of ``plan.cases`` in a written run folder, on one engine: (runs, setup seconds).
+
+    The runs done are reused, not run; with ``states`` (the solved states) each is verified by
+    LAMMPS (:func:`toolkit.dem.static_load.verify_case`), else relaxed by damped dynamics. A
+    temporary folder is removed afterwards, also on an error (after every rank has left LAMMPS
+    when the error is shared by all ranks).
     """
     from toolkit.lammps.engine import Engine
 
-    done = {(r.case, float(r.strain)): r for r in completed}
-    todo = [(c, e) for c in cases for e in strains(protocol) if (c, float(e)) not in done]
-    grid = (
-        relax.coarse_grid_of(packing, coefficients, protocol, comm=comm)
-        if todo and protocol.coarse > 0
-        else None
-    )
+    comm = plan.comm
+    todo = any((c, float(e)) not in plan.done for c in plan.cases for e in strains(plan.protocol))
     try:
         with Engine(comm=comm) as engine:
-            setup_seconds = relax.setup_engine(engine, folder) if todo else 0.0
-            runs = _relax_all(engine, folder, cases, protocol, done, grid, dyn, progress)
+            setup_seconds = relax.setup_engine(engine, plan.folder) if todo else 0.0
+            runs = _run_all(engine, plan, states, progress)
     except BaseException as exc:
         if is_shared(exc):  # every rank is here: none still reads the folder
             reduce.barrier(comm)
         if temporary:  # an error of one rank: no collective (see parallel)
-            remove_folder(folder, comm)
+            remove_folder(plan.folder, comm)
         raise
     reduce.barrier(comm)
     if temporary:
-        remove_folder(folder, comm)
+        remove_folder(plan.folder, comm)
     return runs, setup_seconds
 
 
-def _relax_all(
-    engine, folder: Path, cases, protocol: LoadProtocol, done: dict, grid, dyn, progress
-) -> list[LoadRun]:
-    """The relaxations of ``cases`` at every strain, in order, on the set-up ``engine``; ``done`` reused."""
+def _run_all(engine, plan: _Plan, states, progress) -> list[LoadRun]:
+    """The runs of ``plan.cases`` at every strain, in order, on the set-up ``engine``; the done reused.
+
+    The coarse grid of damped dynamics is built once, when a run first needs it (never for static
+    states LAMMPS accepts).
+    """
     runs: list[LoadRun] = []
-    total = len(cases) * len(strains(protocol))
-    for case in cases:
+    protocol = plan.protocol
+    total = len(plan.cases) * len(strains(protocol))
+    grid: list = []
+
+    def finish():
+        if not grid:
+            grid.append(plan.grid())
+        return grid[0], plan.dyn
+
+    for case in plan.cases:
         for e in strains(protocol):
-            if (case, float(e)) in done:
-                runs.append(done[(case, float(e))])
+            if (case, float(e)) in plan.done:
+                runs.append(plan.done[(case, float(e))])
                 continue
-            run = relax.relax_case(engine, folder, case, e, protocol, grid=grid, dynamics=dyn)
+            if states is not None:
+                run = static_load.verify_case(engine, plan.folder, case, e, states, protocol, finish=finish)
+            else:
+                g, dyn = finish()
+                run = relax.relax_case(engine, plan.folder, case, e, protocol, grid=g, dynamics=dyn)
             runs.append(run)
             log.info(
-                "%s %+.1e: %d steps, residual %.2e/%.2e, %.2f s",
+                "%s %+.1e (%s): %d steps, residual %.2e/%.2e, %.2f s",
                 case,
                 e,
+                run.solver,
                 run.steps,
                 run.residual_force,
                 run.residual_torque,

@@ -384,6 +384,43 @@ class Engine:
         return self.lmp.numpy.extract_fix(fix_id, lammps.LMP_STYLE_ATOM, lammps.LMP_TYPE_ARRAY)
 
     # -- accessors for toolkit.dem (helper "dem" adds here) ----------------------------------
+    def local_ids(self) -> np.ndarray:
+        """Atom IDs of this rank's own atoms, in LAMMPS's local order: (nlocal,) int64 (a copy)."""
+        n = self.nlocal()
+        if not n:
+            return np.zeros(0, np.int64)
+        return np.array(self.lmp.numpy.extract_atom("id", nelem=n)[:n], np.int64)
+
+    def set_planar_state(self, xy: np.ndarray, theta: np.ndarray) -> None:
+        """Place this rank's own atoms: positions x, y (m) and rotations about z (rad), local order.
+
+        Writes ``x`` (z unchanged) and ``quat`` = (cos theta/2, 0, 0, sin theta/2) of the first
+        ``nlocal`` atoms in LAMMPS's memory; ghost atoms follow at the next ``run`` (its setup
+        exchanges and communicates them). Not collective.
+
+        Raises
+        ------
+        InputError
+            ``xy`` is not (nlocal, 2) or ``theta`` not (nlocal,), or a value is not finite.
+        """
+        n = self.nlocal()
+        xy = np.asarray(xy, float)
+        theta = np.asarray(theta, float)
+        if xy.shape != (n, 2) or theta.shape != (n,):
+            raise InputError(
+                f"set_planar_state: positions {xy.shape} and rotations {theta.shape} must be ({n}, 2) "
+                f"and ({n},), this rank's atoms"
+            )
+        if not (np.isfinite(xy).all() and np.isfinite(theta).all()):
+            raise InputError("set_planar_state: positions and rotations must be finite")
+        if not n:
+            return
+        x = self.lmp.numpy.extract_atom("x", nelem=n, dim=3)
+        x[:n, 0:2] = xy
+        quat = self.lmp.numpy.extract_atom("quat", nelem=n, dim=4)
+        quat[:n, 0] = np.cos(0.5 * theta)
+        quat[:n, 1:3] = 0.0
+        quat[:n, 3] = np.sin(0.5 * theta)
 
     # -- accessors for toolkit.packing (helper "packing" adds here) --------------------------
 

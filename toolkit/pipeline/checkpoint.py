@@ -172,7 +172,8 @@ def verify(previous: dict, current: dict, where: str | Path) -> None:
             )
     if previous.get("image_sha1") != current["image_sha1"]:
         raise InputError(f"{where}: the case's phase image differs from the checkpoint's; {hint}")
-    old, new = previous.get("protocol", {}), current["protocol"]
+    # a checkpoint written before the static solver existed relaxed by dynamics
+    old, new = {"solver": "dynamics", **previous.get("protocol", {})}, current["protocol"]
     for key in sorted(set(old) | set(new)):
         if old.get(key) != new.get(key):
             raise InputError(
@@ -190,20 +191,10 @@ def verify(previous: dict, current: dict, where: str | Path) -> None:
 
 
 def load_run_from_dict(d: dict):
-    """A :class:`~toolkit.dem.stress.LoadRun` from its ``to_dict()``."""
+    """A :class:`~toolkit.dem.stress.LoadRun` from its ``to_dict()`` (older checkpoints too)."""
     from toolkit.dem.stress import LoadRun
 
-    return LoadRun(
-        case=str(d["case"]),
-        strain=float(d["strain"]),
-        steps=int(d["steps"]),
-        residual_force=float(d["residual_force"]),
-        residual_torque=float(d["residual_torque"]),
-        stress_error=float(d["stress_error"]),
-        stress=tuple(float(s) for s in d["stress"]),
-        pressure_check=float(d["pressure_check"]),
-        seconds=float(d["seconds"]),
-    )
+    return LoadRun.from_dict(d)
 
 
 # -- files ------------------------------------------------------------------------------------------
