@@ -227,16 +227,25 @@ def fullfield_case(
     return replace(result, meta=meta)
 
 
-def load_packing_tensor(packing, coefficients, *, out=None, protocol=None, plane: str = "strain", comm=None):
+def load_packing_tensor(
+    packing, coefficients, *, out=None, protocol=None, plane: str = "strain", comm=None, solver=None
+):
     """DEM tensor of a stored packing (``rve-toolkit load``) -> ``toolkit.dem.stress.EffectiveTensor``.
 
     ``packing`` is a :class:`~toolkit.packing.model.Packing` or the path of an HDF5 packing;
     ``coefficients`` a :class:`~toolkit.calibration.coefficients.Coefficients` or the path of a COEFFS.toml
     (one ``[coefficients.PHASE]`` table per phase, series rule between phases). Both are read
     before LAMMPS starts, so bad input fails fast. ``out`` keeps the run folder (deck, data file,
-    system file, run_lmp.sh); ``protocol`` is a :class:`~toolkit.dem.protocol.LoadProtocol`.
+    system file, run_lmp.sh); ``protocol`` is a :class:`~toolkit.dem.protocol.LoadProtocol`;
+    ``solver`` (``"static"``, the default, or ``"dynamics"``) replaces the protocol's.
     """
+    from dataclasses import replace
+
+    from toolkit.dem.protocol import LoadProtocol
     from toolkit.dem.tensor import effective_tensor
 
+    protocol = protocol if protocol is not None else LoadProtocol()
+    if solver is not None:
+        protocol = replace(protocol, solver=solver)
     packing, coefficients, comm = read_load_inputs(packing, coefficients, comm=comm)
     return effective_tensor(packing, coefficients, protocol=protocol, out=out, comm=comm, plane=plane)

@@ -49,6 +49,7 @@ def _destination(
     if option is None:
         option = "--out" if getattr(args, "out", None) else "the case's output folder"
     overwrite = bool(getattr(args, "overwrite", False))
+
     def check() -> list[Path]:
         return check_destination(folder, names, overwrite=overwrite, inputs=inputs, option=option, hint=hint)
 
@@ -310,6 +311,7 @@ def cmd_run(args) -> int:
             run_dir=out_dir,
             resume=resume,
             overwrite=bool(args.overwrite),
+            solver=args.solver,
         )
         write_outputs(result, out_dir, comm)  # collective: rank 0 writes, the packing streams by blocks
     except KeyboardInterrupt:
@@ -351,13 +353,15 @@ def cmd_load(args) -> int:
     from toolkit.dem.run_folder import RUN_FOLDER_FILES
     from toolkit.pipeline.preflight import read_load_inputs
 
-    protocol = LoadProtocol(strain=args.strain, tol=args.tol, force_tol=args.force_tol, coarse=args.coarse)
+    protocol = LoadProtocol(
+        strain=args.strain, tol=args.tol, force_tol=args.force_tol, coarse=args.coarse, solver=args.solver
+    )
     out_dir = Path(args.out) if args.out else None
     inputs = [Path(args.packing), Path(args.coefficients)]
     if out_dir is not None:
         _destination(args, out_dir, [*RUN_FOLDER_FILES, "results.json"], inputs=inputs)
     packing, coefficients, comm = read_load_inputs(args.packing, args.coefficients)
-    say(f"loading {args.packing}: load cases exx, eyy, gxy at +e and -e ...", file=sys.stderr)
+    say(f"loading {args.packing}: load cases exx, eyy, gxy at +e and -e ({args.solver}) ...", file=sys.stderr)
     tensor = load_packing_tensor(
         packing, coefficients, out=out_dir, protocol=protocol, plane=args.plane, comm=comm
     )
@@ -384,11 +388,13 @@ def cmd_load(args) -> int:
     if d["reading"] is not None:
         r = d["reading"]
         say(f"plane {d['plane']} reading: E {r['E'] / 1e9:.4f} GPa, nu {r['nu']:.4f}")
+    say(f"solver {d['solver']}" + (f" ({meta['solver_reason']})" if meta.get("solver_reason") else ""))
     say(f"{'case':<5} {'steps':>6} {'force':>9} {'torque':>9} {'stress':>9} {'seconds':>8}")
     for case, steps in d["steps"].items():
         res = d["residual"][case]
+        stress = f"{res['stress_error']:9.2e}" if "stress_error" in res else f"{'-':>9}"
         say(
-            f"{case:<5} {steps:6d} {res['force']:9.2e} {res['torque']:9.2e} {res['stress_error']:9.2e} "
+            f"{case:<5} {steps:6d} {res['force']:9.2e} {res['torque']:9.2e} {stress} "
             f"{d['seconds'][case]:8.2f}"
         )
     if out_dir is not None:

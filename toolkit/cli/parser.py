@@ -130,6 +130,12 @@ def _add_run(sub) -> None:
         help="number of disks (default: [packing] particles or 16000; resume: the run's)",
     )
     p.add_argument("--seed", type=int, help="packing seed (default: [packing] seed or 1; resume: the run's)")
+    p.add_argument(
+        "--solver",
+        choices=("static", "dynamics"),
+        default="static",
+        help="load cases by the static solve verified by LAMMPS (default) or by damped dynamics",
+    )
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.set_defaults(func=cmd_run)
 
@@ -158,6 +164,12 @@ def _add_load(sub) -> None:
         type=float,
         default=4.0,
         help="coarse-correction grid spacing in mean diameters, 0 = plain damped relaxation (default 4)",
+    )
+    p.add_argument(
+        "--solver",
+        choices=("static", "dynamics"),
+        default="static",
+        help="load cases by the static solve verified by LAMMPS (default) or by damped dynamics",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_load)

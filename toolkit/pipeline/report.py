@@ -76,6 +76,11 @@ def render_report(d: dict) -> str:
         f"G12 = {_g(dem['G12'])} GPa; symmetry error {dem['symmetry_error']:.2e}, "
         f"anisotropy {dem['anisotropy']:.3f}.",
         "",
+        f"Solver: {dem.get('solver', 'dynamics')}"
+        + (f" ({dem['solver_reason']})" if dem.get("solver_reason") else "")
+        + ("; every solved state verified by LAMMPS (run 0)" if dem.get("solver") == "static" else "")
+        + ".",
+        "",
         "Convergence per load case (steps; residual force, torque, stress change relative):",
         "",
         "| case | steps | residual |",

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from toolkit.cache import cache_dir
@@ -51,6 +52,7 @@ def run_case(
     run_dir: Path | None = None,
     resume: bool = False,
     overwrite: bool = False,
+    solver: str | None = None,
 ) -> RunResult:
     """Run every stage of the method on ``case`` (all MPI ranks call it; rank 0 reports progress).
 
@@ -76,6 +78,8 @@ def run_case(
         and protocol must match (else a one-line InputError, nothing written); completed stages are
         read back, not rerun, and the result equals that of an uninterrupted run (relaxations to
         round-off: each starts from the exactly restored reference).
+    solver : {"static", "dynamics"}, optional
+        Replaces the protocol's solver of the load cases (default: the protocol's, ``"static"``).
     overwrite : bool
         ``run_dir`` may hold a previous run: it stays whole until this run's first stage (the
         packing) is done; then its outputs are removed and the new checkpoint replaces its own.
@@ -97,6 +101,8 @@ def run_case(
     cache = Path(cache) if cache is not None else cache_dir()
     run_dir = Path(run_dir) if run_dir is not None else None
     protocol = protocol if protocol is not None else LoadProtocol()
+    if solver is not None:
+        protocol = replace(protocol, solver=solver)
     timing: dict[str, float] = {}
     t_all = time.perf_counter()
 

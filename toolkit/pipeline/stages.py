@@ -300,10 +300,17 @@ class LoadingProgress:
         self.save()
         spent = time.perf_counter() - self.t0
         eta = spent / max(done - self.n_reused, 1) * (total - done)
+        if run.solver == "static":
+            how = (
+                f"static, LAMMPS residual force {run.static_residual_force:.1e} torque "
+                f"{run.static_residual_torque:.1e}"
+            )
+            how += f", then {run.steps} steps of dynamics" if run.steps else ""
+        else:
+            how = f"{run.steps} steps, stress error {run.stress_error:.1e}"
         progress(
-            f"[loading]     {run.case} {run.strain:+.0e}: {run.steps} steps, stress error "
-            f"{run.stress_error:.1e}; {done}/{total} ({100 * done / total:.0f}%), ETA {eta:.0f} s  "
-            f"{elapsed(self.t_all)}"
+            f"[loading]     {run.case} {run.strain:+.0e}: {how}; {done}/{total} ({100 * done / total:.0f}%), "
+            f"ETA {eta:.0f} s  {elapsed(self.t_all)}"
         )
 
     def pending(self) -> str:
@@ -324,7 +331,8 @@ def load(tagged, cal, case: Case, state, save, *, protocol, deck_dir, comm, t_al
     completed = [r for r in state.runs if (r.case, float(r.strain)) in order]
     if completed:
         progress(f"[loading]     {len(completed)} of {len(order)} relaxations from the checkpoint")
-    progress("[loading]     three load cases at +e and -e ...")
+    how = "static solve, LAMMPS verifies" if protocol.solver == "static" else "damped dynamics"
+    progress(f"[loading]     three load cases at +e and -e ({how}) ...")
     report = LoadingProgress(state, save, order, len(completed), t_all)
     with stage_errors(report.pending):
         dem = dem_tensor.effective_tensor(
@@ -338,11 +346,26 @@ def load(tagged, cal, case: Case, state, save, *, protocol, deck_dir, comm, t_al
             completed=completed,
         )
     state.runs = list(dem.runs)
+    if dem.meta.get("solver_reason"):
+        progress(f"[loading]     by damped dynamics: {dem.meta['solver_reason']}")
     return dem, completed
 
 
 def load_line(dem, t_all: float) -> None:
-    progress(f"[loading]     steps {dem.steps()}  {elapsed(t_all)}")
+    """The loading stage's last line: the solver, and its steps or LAMMPS's residuals and costs."""
+    static = dem.meta.get("static")
+    if dem.solver != "static" or static is None:
+        progress(f"[loading]     steps {dem.steps()}  {elapsed(t_all)}")
+        return
+    s = static["seconds"]
+    finished = (
+        f", {static['finished_by_dynamics']} finished by dynamics" if static["finished_by_dynamics"] else ""
+    )
+    progress(
+        f"[loading]     static: LAMMPS residual force {static['lammps_residual_force']:.1e}, torque "
+        f"{static['lammps_residual_torque']:.1e}{finished}; solve {sum(s.values()):.2f} s, verify "
+        f"{static['seconds_verify']:.2f} s  {elapsed(t_all)}"
+    )
 
 
 # -- mean field and full field --------------------------------------------------------------------
