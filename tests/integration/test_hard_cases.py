@@ -92,10 +92,16 @@ def write_case(folder: Path, labels: np.ndarray, phases: dict, particles: int = 
     return load_case(folder / "case.toml")
 
 
-def run(folder: Path, labels, phases, cache: Path, seed: int, particles: int = PARTICLES):
+def run(folder: Path, labels, phases, cache: Path, seed: int, particles: int = PARTICLES, solver=None):
     case = write_case(folder, labels, phases, particles)
     return run_case(
-        case, particles=particles, seed=seed, cache=cache, deck_dir=folder / "deck", fullfield=False
+        case,
+        particles=particles,
+        seed=seed,
+        cache=cache,
+        deck_dir=folder / "deck",
+        fullfield=False,
+        solver=solver,
     )
 
 
@@ -109,14 +115,21 @@ def realized(result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return f / f.sum(), k, mu
 
 
-def check_sound(result) -> None:
-    """Converged (run_case raises otherwise), finite, symmetric, positive definite."""
+def check_sound(result, solver: str = "static") -> None:
+    """Converged (run_case raises otherwise), finite, symmetric, positive definite, by ``solver``.
+
+    A static state LAMMPS accepted has residuals below force_tol and no stress-change estimate
+    (no relaxation windows); a relaxed one both below their tolerances.
+    """
     dem = result.dem
+    assert dem.solver == solver, dem.meta.get("solver_reason")
     assert np.isfinite(dem.C).all()
     assert dem.positive_definite
     assert dem.symmetry_error < 1e-2
     for case, res in dem.residual().items():
-        assert res["stress_error"] < 3e-4 and res["force"] < 1e-2, (case, res)
+        assert res.get("stress_error", 0.0) < 3e-4 and res["force"] < 1e-2, (case, res)
+        if solver == "static":
+            assert res["static_force"] < 1e-2 and res["static_torque"] < 1e-2, (case, res)
 
 
 def check_inside_hs(result, slack: float) -> tuple[float, float]:
@@ -129,7 +142,29 @@ def check_inside_hs(result, slack: float) -> tuple[float, float]:
     return k, mu
 
 
-def test_contrast_1000_to_1_at_50_50(tmp_path, cache):
+CONTRAST_PHASES = {"stiff": {**STIFF, "value": 1}, "soft": {"K": 30e6, "G": 20e6, "value": 0}}
+
+
+@pytest.fixture(scope="module")
+def contrast_result(tmp_path_factory, cache):
+    """The 1000:1 case by the static solver (the default), in a folder of its own."""
+    folder = tmp_path_factory.mktemp("contrast")
+    return folder, run(folder, blobs(seed=21, fraction=0.5), CONTRAST_PHASES, cache, seed=21)
+
+
+def test_contrast_1000_to_1_by_dynamics_matches_the_static_solve(tmp_path, cache, contrast_result):
+    """The same case relaxed by damped dynamics (the staged slow-tail protocol: ~4000 steps per
+    relaxation here) lands within 2.5e-4 of max |C| of the static solve of the same network, the
+    figure measured for the staged protocol against exact sparse solves (module notes)."""
+    _, static = contrast_result
+    result = run(tmp_path, blobs(seed=21, fraction=0.5), CONTRAST_PHASES, cache, seed=21, solver="dynamics")
+    check_sound(result, solver="dynamics")
+    assert max(result.dem.steps().values()) > 2000  # the slow tail, staged
+    scale = np.abs(static.dem.C).max()
+    assert np.abs(result.dem.C - static.dem.C).max() < 2.5e-4 * scale
+
+
+def test_contrast_1000_to_1_at_50_50(contrast_result):
     """Soft matrix and stiff clusters near percolation: the slowest relaxation modes in the toolkit.
 
     The bounds are 100x apart, so the check is about convergence and sanity; the result must also
@@ -139,9 +174,7 @@ def test_contrast_1000_to_1_at_50_50(tmp_path, cache):
     stiff phase spans x, not y); the bounds, those of isotropic composites, are checked on the
     isotropic projection.
     """
-    labels = blobs(seed=21, fraction=0.5)
-    phases = {"stiff": {**STIFF, "value": 1}, "soft": {"K": 30e6, "G": 20e6, "value": 0}}
-    result = run(tmp_path, labels, phases, cache, seed=21)
+    folder, result = contrast_result
     check_sound(result)
     k, mu = check_inside_hs(result, slack=0.0)
     b = result.pscm_realized.bounds
@@ -150,14 +183,14 @@ def test_contrast_1000_to_1_at_50_50(tmp_path, cache):
     assert k > 1.5 * b["hs_lower"][0] and k < 0.2 * b["hs_upper"][0]
     assert mu > 1.5 * b["hs_lower"][1] and mu < 0.2 * b["hs_upper"][1]
     # the run folder's deck alone (the wheel's lmp: plain damped relaxation, the staged path of
-    # relax.lmp for these slow modes) reaches the driver's coarse-corrected stress: each stops
-    # within its estimate of tol of equilibrium, the plain one's slow-tail estimate measured up to
-    # ~1.5 x off at high contrast (tests/unit/dem/test_coarse.py): 3 x tol of the stress norm
+    # relax.lmp for these slow modes) reaches the static solve's stress: it stops within its
+    # estimate of tol of equilibrium, the plain one's slow-tail estimate measured up to ~1.5 x off
+    # at high contrast (tests/unit/dem/test_coarse.py): 3 x tol of the stress norm
     gxy = next(r for r in result.dem.runs if r.case == "gxy" and r.strain > 0)
     out = subprocess.run(
         [str(Path(sys.executable).parent / "lmp"), "-in", "load.lmp", "-var", "case", "gxy"]
         + ["-var", "strain", "1e-4", "-log", "none"],
-        cwd=tmp_path / "deck",
+        cwd=folder / "deck",
         capture_output=True,
         text=True,
         timeout=300,

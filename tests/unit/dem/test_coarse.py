@@ -117,7 +117,7 @@ def test_coarse_correction_gives_the_plain_relaxations_tensor(contrast):
     stopped at 4.4e-4 in C31, measured). At 100:1 the correction's Voigt operator is far from the
     relaxed response: the line search keeps it a descent step, and the iteration converges."""
     packing, coefficients = _two_phase_lattice(contrast, seed=3)
-    base = LoadProtocol(max_steps=40000)
+    base = LoadProtocol(max_steps=40000, solver="dynamics")  # the damped path's own test
     coarse = effective_tensor(packing, coefficients, protocol=base)
     plain = effective_tensor(packing, coefficients, protocol=replace(base, coarse=0))
     tight = effective_tensor(packing, coefficients, protocol=replace(base, tol=base.tol / 10))

@@ -263,8 +263,8 @@ def test_series_rule_on_a_lattice_of_alternating_rows():
 @pytest.mark.lammps
 def test_random_packing_tensor_is_accurate_symmetric_positive_and_near_isotropic(pack1k, coeffs1k):
     """Default protocol vs a 100x tighter one: < 0.1 % apart; C symmetric (< 0.5 %) and PD."""
-    default = LoadProtocol()
-    t = effective_tensor(pack1k, coeffs1k)
+    default = LoadProtocol(solver="dynamics")  # the damped protocol's accuracy (static: test_static_load)
+    t = effective_tensor(pack1k, coeffs1k, protocol=default)
     tight = effective_tensor(
         pack1k, coeffs1k, protocol=replace(default, tol=default.tol / 100, force_tol=default.force_tol / 100)
     )

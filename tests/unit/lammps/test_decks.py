@@ -180,8 +180,9 @@ def test_run_folder_deck_runs_standalone_with_lmp_and_matches_the_driver(tmp_pat
         y=lattice.y + rng.uniform(-2e-5, 2e-5, lattice.n),
     )
     coefficients = Coefficients.single(1e7, 3e6, 1e-3)
-    tensor = effective_tensor(packing, coefficients, out=tmp_path, protocol=LoadProtocol(coarse=0))
-    default = effective_tensor(packing, coefficients)
+    dynamics = LoadProtocol(solver="dynamics")  # the driver's damped relaxations, step for step
+    tensor = effective_tensor(packing, coefficients, out=tmp_path, protocol=replace(dynamics, coarse=0))
+    default = effective_tensor(packing, coefficients, protocol=dynamics)
     assert {p.name for p in tmp_path.iterdir()} >= {
         "load.lmp",
         "relax.lmp",
