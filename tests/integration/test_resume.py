@@ -71,19 +71,24 @@ def reference(cache, tmp_path_factory):
 
 @pytest.fixture
 def counted(monkeypatch):
-    """Count the relaxations that actually run; ``counted.stop_at = n`` raises Ctrl-C at the n-th."""
+    """Count the load-case runs that actually run (damped relaxations or LAMMPS verifications of
+    static states); ``counted.stop_at = n`` raises Ctrl-C at the n-th."""
     import toolkit.dem.relax as dem_relax
+    import toolkit.dem.static_load as dem_static
 
-    real = dem_relax.relax_case
     counter = SimpleNamespace(calls=[], stop_at=None)
 
-    def relax(engine, folder, case, strain, *args, **kwargs):
-        counter.calls.append((case, strain))
-        if counter.stop_at is not None and len(counter.calls) == counter.stop_at:
-            raise KeyboardInterrupt
-        return real(engine, folder, case, strain, *args, **kwargs)
+    def counting(real):
+        def run(engine, folder, case, strain, *args, **kwargs):
+            counter.calls.append((case, strain))
+            if counter.stop_at is not None and len(counter.calls) == counter.stop_at:
+                raise KeyboardInterrupt
+            return real(engine, folder, case, strain, *args, **kwargs)
 
-    monkeypatch.setattr(dem_relax, "relax_case", relax)
+        return run
+
+    monkeypatch.setattr(dem_relax, "relax_case", counting(dem_relax.relax_case))
+    monkeypatch.setattr(dem_static, "verify_case", counting(dem_static.verify_case))
     return counter
 
 

@@ -67,6 +67,7 @@ def run_case(
     deck_dir : path-like, optional
         Keep the load decks and data file here.
     protocol : LoadProtocol, optional
+        ``solver`` (``"static"`` or ``"dynamics"``), if given, replaces its solver.
     fullfield : bool
         Also compute the FFT reference on the image.
     comm : mpi4py communicator, optional
@@ -78,8 +79,6 @@ def run_case(
         and protocol must match (else a one-line InputError, nothing written); completed stages are
         read back, not rerun, and the result equals that of an uninterrupted run (relaxations to
         round-off: each starts from the exactly restored reference).
-    solver : {"static", "dynamics"}, optional
-        Replaces the protocol's solver of the load cases (default: the protocol's, ``"static"``).
     overwrite : bool
         ``run_dir`` may hold a previous run: it stays whole until this run's first stage (the
         packing) is done; then its outputs are removed and the new checkpoint replaces its own.
@@ -101,8 +100,7 @@ def run_case(
     cache = Path(cache) if cache is not None else cache_dir()
     run_dir = Path(run_dir) if run_dir is not None else None
     protocol = protocol if protocol is not None else LoadProtocol()
-    if solver is not None:
-        protocol = replace(protocol, solver=solver)
+    protocol = replace(protocol, solver=solver) if solver is not None else protocol
     timing: dict[str, float] = {}
     t_all = time.perf_counter()
 
