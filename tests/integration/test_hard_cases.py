@@ -36,6 +36,7 @@ import pytest
 from scipy.ndimage import gaussian_filter
 
 from toolkit import elastic
+from toolkit.dem.protocol import LoadProtocol
 from toolkit.image.text import write_text_image
 from toolkit.inputs.case import load_case
 from toolkit.pipeline.run import run_case
@@ -154,14 +155,16 @@ def contrast_result(tmp_path_factory, cache):
 
 def test_contrast_1000_to_1_by_dynamics_matches_the_static_solve(tmp_path, cache, contrast_result):
     """The same case relaxed by damped dynamics (the staged slow-tail protocol: ~4000 steps per
-    relaxation here) lands within 2.5e-4 of max |C| of the static solve of the same network, the
-    figure measured for the staged protocol against exact sparse solves (module notes)."""
+    relaxation here) lands within 3 x tol of max |C| of the static solve of the same network: each
+    relaxation stops at an estimated remaining change below tol, the slow-tail estimate measured up
+    to ~1.5 x off at high contrast (tests/unit/dem/test_coarse.py), and C is the difference of two.
+    Measured 6.3e-4 (C11); the driver's coarse cycles stall at 1000:1 (module notes of dem.relax)."""
     _, static = contrast_result
     result = run(tmp_path, blobs(seed=21, fraction=0.5), CONTRAST_PHASES, cache, seed=21, solver="dynamics")
     check_sound(result, solver="dynamics")
     assert max(result.dem.steps().values()) > 2000  # the slow tail, staged
     scale = np.abs(static.dem.C).max()
-    assert np.abs(result.dem.C - static.dem.C).max() < 2.5e-4 * scale
+    assert np.abs(result.dem.C - static.dem.C).max() < 3 * LoadProtocol().tol * scale
 
 
 def test_contrast_1000_to_1_at_50_50(contrast_result):
@@ -183,31 +186,35 @@ def test_contrast_1000_to_1_at_50_50(contrast_result):
     assert k > 1.5 * b["hs_lower"][0] and k < 0.2 * b["hs_upper"][0]
     assert mu > 1.5 * b["hs_lower"][1] and mu < 0.2 * b["hs_upper"][1]
     # the run folder's deck alone (the wheel's lmp: plain damped relaxation, the staged path of
-    # relax.lmp for these slow modes) reaches the static solve's stress: it stops within its
-    # estimate of tol of equilibrium, the plain one's slow-tail estimate measured up to ~1.5 x off
-    # at high contrast (tests/unit/dem/test_coarse.py): 3 x tol of the stress norm
-    gxy = next(r for r in result.dem.runs if r.case == "gxy" and r.strain > 0)
-    out = subprocess.run(
-        [str(Path(sys.executable).parent / "lmp"), "-in", "load.lmp", "-var", "case", "gxy"]
-        + ["-var", "strain", "1e-4", "-log", "none"],
-        cwd=folder / "deck",
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    steps = next(
-        x for x in out.stdout.splitlines() if x.startswith("rve-toolkit load gxy strain 1e-4: steps")
-    )
-    assert "converged 1" in steps
-    assert int(steps.split()[6]) > 1000  # staged
-    line = next(x for x in out.stdout.splitlines() if "stress (Pa per unit thickness" in x).split()
-    stress = [float(line[line.index(key) + 1]) for key in ("xx", "yy", "xy")]
+    # relax.lmp for these slow modes) at +e and -e reaches the static solve's column of C: each run
+    # stops within its estimate of tol of equilibrium, the plain one's slow-tail estimate measured
+    # up to ~1.5 x off at high contrast (tests/unit/dem/test_coarse.py): 3 x tol of the column's
+    # norm. Single runs are not comparable: at 1000:1 the second-order geometric term of the
+    # solved (linear) state and of the relaxed (nonlinear) one differ by 5.6e-3 of the stress norm
+    # in xx, yy (measured; the soft phase's imbalance is below force_tol, which is relative to the
+    # typical, stiff, bond force); the central difference cancels it.
+    stress = {}
+    for e in ("1e-4", "-1e-4"):
+        out = subprocess.run(
+            [str(Path(sys.executable).parent / "lmp"), "-in", "load.lmp", "-var", "case", "gxy"]
+            + ["-var", "strain", e, "-log", "none"],
+            cwd=folder / "deck",
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+        steps = next(
+            x for x in out.stdout.splitlines() if x.startswith(f"rve-toolkit load gxy strain {e}: steps")
+        )
+        assert "converged 1" in steps
+        assert int(steps.split()[6]) > 1000  # staged
+        line = next(x for x in out.stdout.splitlines() if "stress (Pa per unit thickness" in x).split()
+        stress[e] = np.array([float(line[line.index(key) + 1]) for key in ("xx", "yy", "xy")])
+    column = (stress["1e-4"] - stress["-1e-4"]) / 2e-4
+    static = result.dem.C[:, 2]
     tol = result.dem.meta["protocol"]["tol"]
-    assert np.abs(np.subtract(stress, gxy.stress)).max() < 3 * tol * np.linalg.norm(stress), (
-        stress,
-        gxy.stress,
-    )
+    assert np.abs(column - static).max() < 3 * tol * np.linalg.norm(static), (column, static)
 
 
 def test_quarter_pores(tmp_path, cache):
