@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from toolkit.cache import cache_dir
@@ -51,6 +52,7 @@ def run_case(
     run_dir: Path | None = None,
     resume: bool = False,
     overwrite: bool = False,
+    solver: str | None = None,
 ) -> RunResult:
     """Run every stage of the method on ``case`` (all MPI ranks call it; rank 0 reports progress).
 
@@ -65,6 +67,7 @@ def run_case(
     deck_dir : path-like, optional
         Keep the load decks and data file here.
     protocol : LoadProtocol, optional
+        ``solver`` (``"static"`` or ``"dynamics"``), if given, replaces its solver.
     fullfield : bool
         Also compute the FFT reference on the image.
     comm : mpi4py communicator, optional
@@ -97,6 +100,7 @@ def run_case(
     cache = Path(cache) if cache is not None else cache_dir()
     run_dir = Path(run_dir) if run_dir is not None else None
     protocol = protocol if protocol is not None else LoadProtocol()
+    protocol = replace(protocol, solver=solver) if solver is not None else protocol
     timing: dict[str, float] = {}
     t_all = time.perf_counter()
 
