@@ -147,33 +147,34 @@ def write_pack_outputs(result: PackResult, out_dir: Path, comm=None) -> dict[str
 def calibrate_case(
     case: Case,
     *,
+    packing=None,
     particles: int | None = None,
     plane: str | None = None,
-    r_mean: float | None = None,
     cache: Path | None = None,
     comm=None,
     phase_map=None,
     started=None,
 ):
-    """Per-phase bond coefficients of a case (``rve-toolkit calibrate``; :mod:`toolkit.calibration.table`).
+    """Per-phase bond coefficients of a case, measured on a packing (``rve-toolkit calibrate``).
 
-    The coefficients are for packings of the case with ``particles`` disks (default: the case's
-    ``[packing] particles``), measured on a calibration packing of that size
-    (:func:`toolkit.pipeline.stages.calibration_spec`). ``r_mean`` is the mean disk radius of the
-    packing they are for; default: predicted for that packing's spec, from the calibration packing
-    (Kb = kb Kr r_mean^2, so Kb follows the disk size: at fixed Kr it scales as 1 / particles in a
-    given sample). ``phase_map`` (default: the case's image, read here) decides that the case has
-    solid. ``started()``, if given, is called once every input is checked, before any measuring.
-    The run's calibration stage calls the same :func:`toolkit.pipeline.stages.case_calibration`.
+    ``packing`` (a :class:`~toolkit.packing.model.Packing` or the path of a packing file, tagged
+    with the case's solid phases or untagged): the coefficients are for that packing, each phase's
+    realized moduli measured on its network by the static solver
+    (:mod:`toolkit.calibration.fit`). Without it, the packing the run would use is made: the
+    case's spec with ``particles`` disks (default the case's ``[packing] particles``), from the
+    packing cache or generated, tagged with the image. ``phase_map`` skips reading the image
+    again. ``started()``, if given, is called once every input is checked, before any measuring.
+    The run calibrates its own tagged packing the same way
+    (:func:`toolkit.pipeline.stages.calibration_stage`).
     """
     # lazy: the stages' numerics (packing, DEM, FFT) are not loaded by the cheap commands
     from toolkit.pipeline.stages import case_calibration
 
     return case_calibration(
         case,
+        packing=packing,
         particles=particles,
         plane=plane,
-        r_mean=r_mean,
         cache=cache,
         comm=comm,
         phase_map=phase_map,

@@ -13,7 +13,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from toolkit.cli.format import format_estimates, format_fullfield, format_json
+from toolkit.cli.format import format_calibration, format_estimates, format_fullfield, format_json
 from toolkit.errors import EngineError, InputError
 from toolkit.mpi.ranks import is_root, say
 
@@ -49,6 +49,7 @@ def _destination(
     if option is None:
         option = "--out" if getattr(args, "out", None) else "the case's output folder"
     overwrite = bool(getattr(args, "overwrite", False))
+
     def check() -> list[Path]:
         return check_destination(folder, names, overwrite=overwrite, inputs=inputs, option=option, hint=hint)
 
@@ -194,15 +195,23 @@ def cmd_calibrate(args) -> int:
     from toolkit._util import atomic_open
     from toolkit.api import calibrate_case
     from toolkit.inputs.case import load_case
+    from toolkit.lammps.engine import mpi_comm
+    from toolkit.mpi.ranks import under_mpi
 
     case = load_case(args.case)
+    if args.packing is not None and args.particles is not None:
+        raise InputError("calibrate: give --packing (calibrate on it) or --particles (make one), not both")
     case.packing_spec(particles=args.particles)  # a bad --particles fails before any output
+    comm = mpi_comm() if under_mpi() else None
     out_dir = Path(args.out) if args.out else case.output_dir
-    _destination(args, out_dir, ["coefficients.toml"], inputs=_case_inputs(case))
+    inputs = _case_inputs(case) + ([Path(args.packing)] if args.packing else [])
+    _destination(args, out_dir, ["coefficients.toml"], inputs=inputs, comm=comm)
     cal = calibrate_case(
         case,
+        packing=Path(args.packing) if args.packing else None,
         particles=args.particles,
         plane=args.plane,
+        comm=comm,
         started=lambda: say(f"calibrating {case.name} ...", file=sys.stderr),
     )
     if is_root():
@@ -213,25 +222,7 @@ def cmd_calibrate(args) -> int:
     if args.json:
         say(format_json(d))
         return 0
-    lo, hi = d["nu_range"]
-    origin = "from cache" if cal.cached else "measured"
-    say(
-        f"plane {cal.plane}; reachable 2D Poisson ratio [{lo:.3f}, {hi:.3f}]; table {origin} "
-        f"({cal.table.seconds:.1f} s to measure)"
-    )
-    say(
-        f"{'phase':<12} {'k GPa':>8} {'mu GPa':>8} {'nu2D':>6} | {'Kr N/m':>10} {'Ks/Kr':>6} {'Kb N m':>10} "
-        "| "
-        f"{'k GPa':>8} {'mu GPa':>8} {'nu2D':>6} {'err k':>7} {'err mu':>7} reachable"
-    )
-    for name, p in d["phases"].items():
-        t, c, r, e = p["target"], p["coefficients"], p["realized"], p["error"]
-        say(
-            f"{name:<12} {t['k'] / 1e9:8.3f} {t['mu'] / 1e9:8.3f} {t['nu2d']:6.3f} | {c['Kr']:10.4g} "
-            f"{c['Ks'] / c['Kr']:6.3f} {c['Kb']:10.4g} | {r['k'] / 1e9:8.3f} {r['mu'] / 1e9:8.3f} "
-            f"{r['nu2d']:6.3f} {100 * e['k']:6.2f}% {100 * e['mu']:6.2f}% "
-            f"{'yes' if p['reachable'] else 'NO (clamped)'}"
-        )
+    say(format_calibration(d))
     if is_root():
         say(f"wrote {out_dir / 'coefficients.toml'}")
     return 0

@@ -10,7 +10,7 @@ import json
 
 from toolkit.errors import ToolkitError
 
-__all__ = ["format_estimates", "format_fullfield", "format_json"]
+__all__ = ["format_estimates", "format_fullfield", "format_calibration", "format_json"]
 
 
 def _gpa(x: float) -> str:
@@ -73,6 +73,31 @@ def format_fullfield(title: str, d: dict) -> str:
         + f"  (relative residual <= {max(d['residual'].values()):.1e}, tol {d['tol']:.0e})",
         f"seconds      {d['seconds']:.2f}",
     ]
+    return "\n".join(lines)
+
+
+def format_calibration(d: dict) -> str:
+    """The human-readable table of ``rve-toolkit calibrate`` from ``Calibration.to_dict()``."""
+    lo, hi = d["nu_range"]
+    lines = [
+        f"calibrated on {d['packing']}: plane {d['plane']}; reachable 2D Poisson ratio "
+        f"[{lo:.3f}, {hi:.3f}]; {d['solves']} static solves, {d['seconds']:.1f} s",
+        f"{'phase':<12} {'k GPa':>8} {'mu GPa':>8} {'nu2D':>6} | {'Kr N/m':>10} {'Ks/Kr':>6} {'Kb N m':>10} "
+        f"| {'k GPa':>8} {'mu GPa':>8} {'nu2D':>6} {'err k':>7} {'err mu':>7} reachable",
+    ]
+    for name, p in d["phases"].items():
+        t, c, r, e = p["target"], p["coefficients"], p["realized"], p["error"]
+        lines.append(
+            f"{name:<12} {t['k'] / 1e9:8.3f} {t['mu'] / 1e9:8.3f} {t['nu2d']:6.3f} | {c['Kr']:10.4g} "
+            f"{c['Ks'] / c['Kr']:6.3f} {c['Kb']:10.4g} | {r['k'] / 1e9:8.3f} {r['mu'] / 1e9:8.3f} "
+            f"{r['nu2d']:6.3f} {100 * e['k']:6.2f}% {100 * e['mu']:6.2f}% "
+            f"{'yes' if p['reachable'] else 'NO (clamped)'}"
+        )
+    lines.append("realized: measured by a static solve of the packing's network at these coefficients")
+    if d["interfaces"]:
+        lines.append(
+            f"{len(d['interfaces'])} interfaces: series moduli of the realized ones, from the measured curve"
+        )
     return "\n".join(lines)
 
 

@@ -102,7 +102,13 @@ def _add_calibrate(sub) -> None:
     p = sub.add_parser("calibrate", help="per-phase bond coefficients that reproduce each phase's moduli")
     p.add_argument("case", help="case file (TOML)")
     p.add_argument(
-        "--particles", type=int, help="disks in the calibration packing (default: min(case, 16000))"
+        "--packing",
+        help="packing file (HDF5, tagged with the case's phases or untagged) to calibrate on",
+    )
+    p.add_argument(
+        "--particles",
+        type=int,
+        help="without --packing: disks of the case's packing made to calibrate on (default: the case's)",
     )
     p.add_argument("--plane", choices=("strain", "stress"), help="plane interpretation (default: the case's)")
     p.add_argument("--out", help="folder for coefficients.toml (default: the case's output folder)")

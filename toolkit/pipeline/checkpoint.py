@@ -20,9 +20,10 @@ root attributes  ``status`` ("running" while stages remain, "complete" with the 
 ``checkpoint/bonded``       the bonded, untagged packing, laid out as a packing file of
                  :mod:`toolkit.packing.store` (datasets x, y, radius, phase, bonds, box; attributes
                  ``phase_names`` and the packing's meta), plus the attribute ``cached``
-``checkpoint/calibration``  attribute ``json``: the :class:`~toolkit.calibration.table.Calibration` (its
-                 table, per-phase coefficients and realized moduli: its ``to_state()``), floats
-                 written exactly
+``checkpoint/calibration``  attribute ``json``: the :class:`~toolkit.calibration.fit.Calibration` (its
+                 measured response curve, per-phase and per-interface coefficients and realized
+                 moduli: its ``to_state()``), floats written exactly. One of the former table
+                 layout (before issue 17) is not read back: the run calibrates again on its packing
 ``checkpoint/loading``      attribute ``runs``: JSON list of :meth:`toolkit.dem.stress.LoadRun.to_dict`
 
 Tagging, the PSCM estimates and the FFT reference are not stored: they are cheap, deterministic
@@ -44,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit._util import json_default
-from toolkit.calibration.table import Calibration
+from toolkit.calibration.fit import Calibration, CalibrationStateError
 from toolkit.errors import InputError, PackingError
 
 __all__ = [
@@ -87,6 +88,9 @@ class RunState:
         Finished relaxations, in the order they ran.
     timing : dict
         Seconds of each completed stage (``packing``, ``calibration``).
+    stale_calibration : str
+        Why a calibration in the checkpoint was not read back (the former table layout): the
+        calibration stage says it in one line and calibrates again.
     """
 
     identity: dict
@@ -96,6 +100,7 @@ class RunState:
     calibration: object = None
     runs: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
+    stale_calibration: str = ""
 
     @property
     def stages(self) -> list[str]:
@@ -322,7 +327,10 @@ def _read_state(h5) -> RunState:
         timing=json.loads(g.attrs.get("timing", "{}")),
     )
     if "calibration" in g:
-        state.calibration = Calibration.from_state(json.loads(g["calibration"].attrs["json"]))
+        try:
+            state.calibration = Calibration.from_state(json.loads(g["calibration"].attrs["json"]))
+        except CalibrationStateError as exc:
+            state.stale_calibration = f"checkpoint: {exc}"
     if "loading" in g:
         state.runs = [load_run_from_dict(d) for d in json.loads(g["loading"].attrs["runs"])]
     return state

@@ -268,7 +268,7 @@ def _write_results(h5, result: RunResult, d: dict) -> None:
     g.create_dataset("C_target", data=result.pscm_target.C)
     g.create_dataset("C_realized", data=result.pscm_realized.C)
     g = h5.create_group("calibration")
-    for name in ("ks", "k_over_kr", "mu_over_kr", "anisotropy"):
-        g.create_dataset(name, data=getattr(result.calibration.table, name))
+    for name in ("ks", "k_over_kr", "mu_over_kr", "anisotropy"):  # the measured response curve
+        g.create_dataset(name, data=getattr(result.calibration.curve, name))
     if result.fullfield is not None:
         h5.create_group("fullfield").create_dataset("C", data=np.asarray(d["fullfield"]["C"]))

@@ -212,7 +212,9 @@ def _run_stages(
     tagged, report = stages.tagging(bonded, pmap, case, comm, t_all)
     timing["packing"] = state.timing.get("packing", time.perf_counter() - t0)
 
-    cal = stages.calibration_stage(case, spec, tagged, pmap, state, save, cache=cache, comm=comm, t_all=t_all)
+    cal = stages.calibration_stage(
+        case, tagged, state, save, comm=comm, t_all=t_all
+    )  # on its own tagged packing
     timing["calibration"] = state.timing["calibration"]
 
     t0 = time.perf_counter()

@@ -26,14 +26,13 @@ from functools import partial
 from pathlib import Path
 
 from toolkit import tagging as tags
-from toolkit.cache import read_entry
-from toolkit.calibration import table as calibration
+from toolkit.cache import cache_dir, read_entry
+from toolkit.calibration import fit
 from toolkit.dem import tensor as dem_tensor
 from toolkit.dem.stress import CASES
 from toolkit.errors import CaseError, ConvergenceError, EngineError
 from toolkit.fullfield import solver
 from toolkit.inputs.case import PLANES, Case
-from toolkit.inputs.params import derived_seed
 from toolkit.meanfield.analytic import analytic_estimates
 from toolkit.mpi import reduce
 from toolkit.mpi.ranks import root_only, say
@@ -49,9 +48,7 @@ __all__ = [
     "read_cached_packing",
     "packing",
     "tagging",
-    "CALIBRATION_SEED_OFFSET",
-    "target_spec",
-    "calibration_spec",
+    "calibration_packing",
     "case_calibration",
     "calibration_stage",
     "LoadingProgress",
@@ -184,97 +181,132 @@ def tagging(bonded, pmap, case: Case, comm, t_all: float):
 
 # -- calibration ----------------------------------------------------------------------------------
 
-#: seed offset of the calibration packing: never the case's own packing
-CALIBRATION_SEED_OFFSET = 1_000_003
 
+def calibration_packing(
+    case: Case,
+    packing=None,
+    *,
+    particles: int | None = None,
+    cache: Path | None = None,
+    phase_map=None,
+    comm=None,
+):
+    """The packing a calibration is measured on, and what it is -> ``(packing, description)``.
 
-def target_spec(case: Case, *, particles: int | None = None):
-    """Spec of the packing calibrated coefficients are for: the case's, with ``particles`` disks."""
-    return case.packing_spec(particles=particles)
+    ``packing`` (a :class:`~toolkit.packing.model.Packing` or the path of a packing file): that one,
+    checked to have bonds and, when tagged, the case's solid phases. Without it, the packing the run
+    would use: the case's spec with ``particles`` disks (bonded packing from the packing cache, or
+    generated and cached, as the run's packing stage), tagged with the case's image. An untagged or
+    whole packing keeps its largest bonded cluster (a disk bonded to nothing has no stiffness).
 
-
-def calibration_spec(case: Case, *, particles: int | None = None):
-    """Spec of the single-phase calibration packing: the case's statistics, another seed.
-
-    ``particles`` is the size of the packing the coefficients are for (:func:`target_spec`); the
-    calibration packing has that size too, at most 16,000 when it is the case's own (the response
-    per Kr is size-independent to well under 1% beyond a few thousand disks).
+    Raises
+    ------
+    PackingError
+        A missing or damaged packing file.
+    InputError
+        A packing without bonds, or tagged with phases that are not the case's.
     """
-    base = target_spec(case, particles=particles)
-    n = base.n if particles is not None else min(base.n, 16000)
-    spec = replace(base, n=n, seed=derived_seed(base.seed, CALIBRATION_SEED_OFFSET))
-    spec.validate()
-    return spec
+    from toolkit.errors import InputError
+    from toolkit.tagging import largest_cluster
+
+    solid = tuple(p.name for p in case.phases if not p.void)
+    if packing is None:
+        spec = case.packing_spec(particles=particles)
+        path = packing_cache_path(spec, cache or cache_dir())
+        bonded = read_cached_packing(path, comm)
+        if bonded is None:
+            progress(f"[calibration] generating {spec.n} disks (LAMMPS, {reduce.size(comm)} rank(s)) ...")
+            with stage_errors("packing"):
+                bonded = generate.make_packing(spec, comm=comm)
+            root_only(lambda: path.parent.mkdir(parents=True, exist_ok=True), comm)
+            store.save_packing(path, bonded, comm)
+        pmap = phase_map if phase_map is not None else case_phase_map(case, require_solid=True)
+        tagged, _ = tags.tag_packing(bonded, pmap, [p.name for p in case.phases if p.void], comm)
+        return tagged, f"{spec.n} disks of the case's packing (seed {spec.seed}), tagged"
+    where = str(packing) if isinstance(packing, (str, Path)) else f"packing of {packing.n} disks"
+    if isinstance(packing, (str, Path)):
+        packing = store.load_packing(packing, comm)
+    if not packing.n_bonds:
+        raise InputError(
+            f"{where}: the packing has no bonds; calibrate needs a bonded packing (rve-toolkit pack)"
+        )
+    names = tuple(packing.phase_names)
+    if names and names != solid:
+        raise InputError(
+            f"{where}: tagged with phases {', '.join(names)}, "
+            f"but the case's solid phases are {', '.join(solid)}"
+        )
+    if packing.part is None:
+        keep = largest_cluster(packing)
+        if not keep.all():
+            packing = packing.subset(keep)
+    return packing, where
 
 
 def case_calibration(
     case: Case,
     *,
+    packing=None,
     particles: int | None = None,
     plane: str | None = None,
-    r_mean: float | None = None,
     cache: Path | None = None,
     comm=None,
     phase_map=None,
     started=None,
 ):
-    """Per-phase bond coefficients of a case (see :mod:`toolkit.calibration.table`).
+    """Per-phase bond coefficients of a case, measured on a packing (:mod:`toolkit.calibration.fit`).
 
-    The coefficients are for packings of the case with ``particles`` disks (default: the case's
-    ``[packing] particles``), measured on a calibration packing of that size (:func:`calibration_spec`).
-    ``r_mean`` is the mean disk radius of the packing they are for; default: predicted for that
-    packing's spec (:func:`target_spec`), from the calibration packing (Kb = kb Kr r_mean^2, so
-    Kb follows the disk size: at fixed Kr it scales as 1 / particles in a given sample).
-    ``phase_map`` (default: the case's image, read here) decides that the case has solid.
-    ``started()``, if given, is called once every input is checked, before any measuring.
+    ``packing`` is the packing (or its file) the coefficients are for; without it, the case's packing
+    with ``particles`` disks (default the case's ``[packing] particles``) is made as the run makes it
+    (:func:`calibration_packing`). ``phase_map`` (default: the case's image, read here) decides that
+    the case has solid. ``started()``, if given, is called once every input is checked, before any
+    measuring.
     """
     t0 = time.perf_counter()
     plane = plane or case.plane
     if plane not in PLANES:
         raise CaseError(f"plane={plane!r} must be one of {', '.join(PLANES)}")
-    target = target_spec(case, particles=particles)
-    spec = calibration_spec(case, particles=particles)
-    if phase_map is not None:
-        fractions = [phase_map.fractions[n] for n in case.phase_names]
-    else:
-        fractions = case_fractions(case, require_solid=True)
-    check_solid(case, fractions)
-    preflight(case, spec, None, particles=particles, comm=comm)
+    if packing is None:
+        spec = case.packing_spec(particles=particles)
+        if phase_map is not None:
+            fractions = [phase_map.fractions[n] for n in case.phase_names]
+        else:
+            fractions = case_fractions(case, require_solid=True)
+        check_solid(case, fractions)
+        preflight(case, spec, None, particles=particles, comm=comm)
+    packing, where = calibration_packing(
+        case, packing, particles=particles, cache=cache, phase_map=phase_map, comm=comm
+    )
     if started is not None:
         started()
-    table, cached = calibration.calibration_table(spec, cache=cache, comm=comm)
-    if r_mean is None:
-        r_mean = target.nominal_radii()[2] * table.r_mean_ratio
     bulk, shear = case.moduli_2d(plane)
     voids = [p.name for p in case.phases if p.void]
-    cal = calibration.calibrate(case.phase_names, bulk, shear, table, r_mean=r_mean, plane=plane, voids=voids)
-    return calibration.with_cost(cal, cached=cached, seconds=time.perf_counter() - t0)
+    cal = fit.calibrate_packing(
+        packing, case.phase_names, bulk, shear, plane=plane, voids=voids, describe=where, comm=comm
+    )
+    return replace(cal, seconds=time.perf_counter() - t0)
 
 
-def calibration_stage(case: Case, spec, tagged, pmap, state, save, *, cache: Path, comm, t_all: float):
-    """The run's calibration: from the checkpoint, or of the case for the tagged packing (and saved)."""
+def calibration_stage(case: Case, tagged, state, save, *, comm, t_all: float):
+    """The run's calibration, on its own tagged packing: from the checkpoint, or measured (and saved)."""
     t0 = time.perf_counter()
+    if state.stale_calibration:
+        progress(f"[calibration] {state.stale_calibration}: calibrating again on the run's packing")
+        state.stale_calibration = ""
     if state.calibration is not None:
         origin = "from the checkpoint"
     else:
-        # calibration packing of the same size as this one (the response per Kr has a size effect)
         with stage_errors("calibration"):
-            cal = case_calibration(
-                case,
-                particles=min(spec.n, 16000),
-                r_mean=tagged.mean_radius,
-                cache=cache,
-                comm=comm,
-                phase_map=pmap,
-            )
-        origin = "from cache" if cal.cached else "measured"
-        state.calibration = cal
+            cal = case_calibration(case, packing=tagged, comm=comm)
+        origin = f"measured on the run's packing ({cal.solves} static solves)"
+        state.calibration = replace(cal, seconds=time.perf_counter() - t0)
         state.timing["calibration"] = time.perf_counter() - t0
         save()
     cal = state.calibration
+    worst = max((max(abs(e) for e in p.error) for p in cal.phases.values() if p.reachable), default=0.0)
     progress(
-        f"[calibration] table {origin}; reachable nu2D "
-        f"[{cal.table.nu_range[0]:.3f}, {cal.table.nu_range[1]:.3f}]  {elapsed(t_all)}"
+        f"[calibration] {origin}; reachable nu2D [{cal.curve.nu_range[0]:.3f}, {cal.curve.nu_range[1]:.3f}], "
+        f"largest phase error {100 * worst:.2f}%  {elapsed(t_all)}"
     )
     return cal
 
