@@ -143,16 +143,3 @@ def run_mpi_script(
             f"mpirun -np {ranks} failed ({proc.returncode}):\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
         )
     return proc
-
-
-def synthetic_table():
-    """A smooth, monotone dimensionless calibration table (the shape of measured ones), no LAMMPS."""
-    import numpy as np
-
-    from toolkit.calibration.table import CalibrationTable
-
-    ks = np.array([0.02, 0.04, 0.08, 0.16, 0.32, 0.64, 1.0])
-    # smooth, monotone: k/Kr rises slowly, mu/Kr faster with ks (shape of measured tables)
-    k = 0.43 + 0.08 * ks
-    mu = 0.05 + 0.45 * ks**0.8
-    return CalibrationTable(ks, k, mu, np.zeros(7), 1 / 3, {"synthetic": True}, 0.0, 1.02)

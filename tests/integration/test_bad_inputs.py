@@ -24,7 +24,7 @@ from conftest import set_dataset as set_value
 
 @pytest.fixture
 def no_compute(monkeypatch):
-    import toolkit.calibration.table
+    import toolkit.calibration.response
     import toolkit.dem.tensor
     import toolkit.fullfield.solver
     import toolkit.packing.generate
@@ -34,7 +34,7 @@ def no_compute(monkeypatch):
 
     for module, name in (
         (toolkit.packing.generate, "make_packing"),
-        (toolkit.calibration.table, "measure_table"),
+        (toolkit.calibration.response, "measure_point"),
         (toolkit.dem.tensor, "effective_tensor"),
         (toolkit.fullfield.solver, "fullfield_phase_map"),
     ):
@@ -79,6 +79,16 @@ def packing_file(tmp: Path, edit=None) -> Path:
     if edit is not None:
         with h5py.File(path, "r+") as h5:
             edit(h5)
+    return path
+
+
+def bondless_packing(tmp: Path) -> Path:
+    from toolkit.packing.lattice import triangular_lattice
+    from toolkit.packing.store import save_packing
+
+    lattice = triangular_lattice(4, 4, spacing=1e-3)
+    path = tmp / "bare.h5"
+    save_packing(path, replace(lattice, bonds=np.zeros((0, 2), np.int64)))
     return path
 
 
@@ -291,6 +301,26 @@ ROWS = [
         r"unknown key 'foo'",
     ),
     Row("study-tolerance-negative", on_case("study", "--tolerance", "-1"), r"--tolerance=-1"),
+    Row(
+        "calibrate-packing-missing",
+        lambda t: ["calibrate", case(t), "--packing", t / "nope.h5"],
+        r"nope\.h5",
+    ),
+    Row(
+        "calibrate-packing-without-bonds",
+        lambda t: ["calibrate", case(t), "--packing", bondless_packing(t)],
+        r"bare\.h5: the packing has no bonds",
+    ),
+    Row(
+        "calibrate-packing-other-phases",
+        lambda t: ["calibrate", case(t), "--packing", packing_file(t)],
+        r"packing\.h5: tagged with phases quartz, but the case's solid phases are matrix, grain",
+    ),
+    Row(
+        "calibrate-packing-and-particles",
+        lambda t: ["calibrate", case(t), "--packing", packing_file(t), "--particles", "300"],
+        r"--packing.*--particles.*not both",
+    ),
     Row("load-strain-large", lambda t: load_args(t, None, None, "--strain", "0.5"), r"--strain=0\.5"),
     Row(
         "load-a-case-as-packing",

@@ -8,7 +8,6 @@ warning, and computed again. No LAMMPS here except the one MPI test (which stops
 
 from __future__ import annotations
 
-import json
 import warnings
 from dataclasses import replace
 from pathlib import Path
@@ -262,17 +261,15 @@ def test_a_bad_coefficients_file_exits_2_with_one_line_naming_it(packing_file, c
 
 
 def test_stiffness_bounds_hold_at_their_ends_and_calibration_names_the_phase():
-    from conftest import synthetic_table
-
     from toolkit.calibration.coefficients import K_MAX, KB_MAX, KR_MIN
-    from toolkit.calibration.table import calibrate_phase
+    from toolkit.calibration.fit import calibrate_packing
 
     BondStiffness(KR_MIN, 0.0, 0.0), BondStiffness(K_MAX, K_MAX, KB_MAX)  # the ends are admissible
     for args in ((KR_MIN / 2,), (K_MAX * 2,), (1.0, K_MAX * 2), (1.0, 0.0, KB_MAX * 2)):
         with pytest.raises(CoefficientsError):
             BondStiffness(*args)
     with pytest.raises(CoefficientsError, match=r"phase 'diamond\+': target k=1e\+300, mu=5e\+299 Pa needs"):
-        calibrate_phase("diamond+", 1e300, 5e299, synthetic_table(), r_mean=1e-4)
+        calibrate_packing(lattice(), ["diamond+"], [1e300], [5e299], plane="strain")
 
 
 # -- COEFFS.toml round trip with hostile phase names -----------------------------------------------
@@ -284,12 +281,12 @@ _HOSTILE = ["quartz grain.ü", 'cl"ay', "a.b.c", "[x]", "back\\slash", "", " ", 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(names=st.lists(st.one_of(st.sampled_from(_HOSTILE), _names), min_size=1, max_size=4, unique=True))
 def test_calibrate_coefficients_toml_reads_back_for_any_phase_names(tmp_path, names):
-    from conftest import synthetic_table
-
-    from toolkit.calibration.table import calibrate
+    from toolkit.calibration.fit import calibrate_packing
 
     bulk = [30e9 + 5e9 * k for k in range(len(names))]
-    cal = calibrate(names, bulk, [15e9] * len(names), synthetic_table(), r_mean=2e-4, plane="strain")
+    # k / mu = 1.6: Ks / Kr = 2 mu / k - 1 = 0.25 on the triangular lattice, inside its range
+    shear = [b / 1.6 for b in bulk]
+    cal = calibrate_packing(lattice(), names, bulk, shear, plane="strain")
     path = tmp_path / "coefficients.toml"
     path.write_text(cal.coefficients_toml(), encoding="utf-8")
     back = load_coefficients(path)
@@ -323,64 +320,11 @@ def _edit_h5(edit):
     return run
 
 
-TABLE_DAMAGE = [
-    ("truncated", _truncated),
-    ("garbage", _garbage),
-    ("empty", lambda p: p.write_bytes(b"")),
-    ("array-missing", _edit_h5(lambda h5: h5.__delitem__("mu_over_kr"))),
-    ("array-short", _edit_h5(_replace("k_over_kr", np.ones(3)))),
-    ("nan", _edit_h5(_set("k_over_kr", 2, np.nan))),
-    ("key-mismatch", _edit_h5(_attr("key", json.dumps({"n": 1})))),
-    ("key-not-json", _edit_h5(_attr("key", "{n: 1"))),
-    ("attribute-missing", _edit_h5(_attr("r_mean_ratio", None))),
-    ("grid-not-increasing", _edit_h5(_set("ks", 3, 0.01))),
-]
-
-
-@pytest.fixture
-def stub_measure(monkeypatch):
-    """measure_table replaced by the synthetic table (no LAMMPS); counts its calls."""
-    from conftest import synthetic_table
-
-    import toolkit.calibration.table as calibration
-
-    calls = []
-
-    def measure(spec, *, protocol=None, comm=None, **grid):
-        calls.append(spec)
-        return replace(synthetic_table(), key=calibration.table_key(spec, protocol=protocol, **grid))
-
-    monkeypatch.setattr(calibration, "measure_table", measure)
-    return calls
-
-
 def _recorded(fn):
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
         value = fn()
     return value, [w for w in seen if issubclass(w.category, CacheWarning)], seen
-
-
-@pytest.mark.parametrize("damage", [d[1] for d in TABLE_DAMAGE], ids=[d[0] for d in TABLE_DAMAGE])
-def test_a_damaged_calibration_table_is_set_aside_named_and_measured_again(tmp_path, stub_measure, damage):
-    from toolkit.calibration.table import calibration_table
-    from toolkit.inputs.packing_spec import PackingSpec
-
-    spec = PackingSpec(n=500, size=(0.005, 0.005), seed=3)
-    table, cached = calibration_table(spec, cache=tmp_path)
-    assert not cached and len(stub_measure) == 1
-    (entry,) = tmp_path.glob("calibration-*.h5")
-    damage(entry)
-    (table2, cached), caught, seen = _recorded(lambda: calibration_table(spec, cache=tmp_path))
-    assert not cached and len(stub_measure) == 2  # measured again
-    assert len(caught) == 1 and len(seen) == 1, [str(w.message) for w in seen]
-    message = str(caught[0].message)
-    assert "\n" not in message and str(entry) in message and "damaged" in message, message
-    (aside,) = tmp_path.glob(f"{entry.name}.corrupt-*")
-    assert aside.name in message
-    assert np.array_equal(table2.k_over_kr, table.k_over_kr)
-    (_, cached), caught, _ = _recorded(lambda: calibration_table(spec, cache=tmp_path))
-    assert cached and not caught and len(stub_measure) == 2  # the fresh entry is good
 
 
 PACKING_DAMAGE = [
