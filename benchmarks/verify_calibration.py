@@ -29,6 +29,7 @@ from toolkit.dem.operator import assemble, static_tensor
 from toolkit.inputs.case import load_case
 from toolkit.mpi.ranks import say
 from toolkit.packing.store import load_packing
+from toolkit.tagging import largest_cluster
 
 
 def solved(packing, bond: BondStiffness) -> tuple[float, float]:
@@ -80,6 +81,7 @@ def main() -> None:
     args = ap.parse_args()
     case = load_case(args.case)
     packing = load_packing(args.packing)
+    packing = packing.subset(largest_cluster(packing))  # what the calibration measures
     bulk, shear = case.moduli_2d()
     voids = [p.name for p in case.phases if p.void]
     say(

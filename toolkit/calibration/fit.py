@@ -56,6 +56,7 @@ from toolkit.calibration import response
 from toolkit.calibration.coefficients import BondStiffness, Coefficients
 from toolkit.calibration.response import ResponseCurve
 from toolkit.errors import CoefficientsError, InputError, ToolkitWarning
+from toolkit.mpi import reduce
 
 __all__ = [
     "KS_GRID",
@@ -324,27 +325,51 @@ def _predict(name, target, curve: ResponseCurve) -> tuple[float, BondStiffness]:
     return ks, _bond(name, target, k / k1, ks, curve.kb, curve.r_mean)
 
 
-def _fit_phases(packing, targets: dict, curve: ResponseCurve, tol: float, comm) -> dict:
-    """Reachable phases, farthest from the measured points first; each solved at its final bond."""
+def _measure_all(packing, jobs: list, kb: float, comm, workers: int) -> list:
+    """Points of ``jobs`` [(ks, Kr), ...]: two at once in threads on one rank (splu and the solves
+    release the GIL: both cores of a serial run), one after the other under MPI (collective)."""
+    if workers > 1 and len(jobs) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(workers, len(jobs))) as pool:
+            return list(pool.map(lambda job: response.measure_point(packing, *job, kb), jobs))
+    return [response.measure_point(packing, ks, kr, kb, comm=comm) for ks, kr in jobs]
+
+
+def _fit_phases(packing, targets: dict, curve: ResponseCurve, tol: float, comm, workers: int) -> dict:
+    """Reachable phases, farthest from the measured points first; each solved at its final bond.
+
+    Each round predicts every phase left from the curve, solves the ``workers`` farthest from the
+    measured points (and from each other) at their predicted bonds, adds the points, and accepts a
+    phase whose measured error is within ``tol``.
+    """
     done: dict[str, PhaseCalibration] = {}
     solves = dict.fromkeys(targets, 0)
     todo = dict(targets)
     while todo:
         guesses = {n: _predict(n, t, curve) for n, t in todo.items()}
-        name = max(guesses, key=lambda n: curve.nearest(guesses[n][0]))
-        ks, bond = guesses[name]
-        point = response.measure_point(packing, ks, bond.Kr, curve.kb, comm=comm)
-        curve.add(point)
-        solves[name] += 1
-        realized = point.moduli
-        pc = PhaseCalibration(name, todo[name], bond, realized, True, ks, True, solves[name])
-        err = max(abs(e) for e in pc.error)
-        log.info("calibration %s: ks=%.5g, error k %.2e mu %.2e", name, ks, *pc.error)
-        if err <= tol or solves[name] >= MAX_SOLVES:
-            if err > tol:
-                log.warning("calibration %s: error %.2e after %d solves", name, err, solves[name])
-            done[name] = pc
-            del todo[name]
+        chosen: list[str] = []
+        for _ in range(min(workers, len(guesses))):
+            taken = [math.log(guesses[c][0]) for c in chosen]
+
+            def gap(n, taken=taken, guesses=guesses):
+                s = math.log(guesses[n][0])
+                return min([curve.nearest(guesses[n][0]), *(abs(s - t) for t in taken)])
+
+            chosen.append(max((n for n in guesses if n not in chosen), key=gap))
+        jobs = [(guesses[n][0], guesses[n][1].Kr) for n in chosen]
+        for name, point in zip(chosen, _measure_all(packing, jobs, curve.kb, comm, workers), strict=True):
+            ks, bond = guesses[name]
+            curve.add(point)
+            solves[name] += 1
+            pc = PhaseCalibration(name, todo[name], bond, point.moduli, True, ks, True, solves[name])
+            err = max(abs(e) for e in pc.error)
+            log.info("calibration %s: ks=%.5g, error k %.2e mu %.2e", name, ks, *pc.error)
+            if err <= tol or solves[name] >= MAX_SOLVES:
+                if err > tol:
+                    log.warning("calibration %s: error %.2e after %d solves", name, err, solves[name])
+                done[name] = pc
+                del todo[name]
     return done
 
 
@@ -379,6 +404,7 @@ def calibrate_packing(
     ----------
     packing : Packing
         Bonded, whole or this rank's block of a distributed one (then collective over ``comm``).
+        A whole packing is measured on its largest bonded cluster (rattlers make K singular).
     names, bulk, shear : sequences
         The phases and their 2D target moduli, Pa.
     tol : float
@@ -400,12 +426,20 @@ def calibrate_packing(
             continue
         _check_target(name, float(k), float(mu))
         targets[name] = (float(k), float(mu))
+    if packing.part is None:  # a disk or cluster bonded to nothing else has no stiffness
+        from toolkit.tagging import largest_cluster
+
+        keep = largest_cluster(packing)
+        if not keep.all():
+            packing = packing.subset(keep)
     curve = ResponseCurve(float(kb), float(packing.mean_radius))
-    for ks in KS_GRID:  # the reachable range, measured (unit Kr: the response scales with it)
-        curve.add(response.measure_point(packing, ks, 1.0, curve.kb, comm=comm))
+    workers = 2 if reduce.size(comm) == 1 else 1
+    # the reachable range, measured (unit Kr: the response scales with it)
+    for point in _measure_all(packing, [(ks, 1.0) for ks in KS_GRID], curve.kb, comm, workers):
+        curve.add(point)
     lo, hi = curve.nu_range
     reach = {n: t for n, t in targets.items() if lo <= (t[0] - t[1]) / (t[0] + t[1]) <= hi}
-    phases = _fit_phases(packing, reach, curve, tol, comm)
+    phases = _fit_phases(packing, reach, curve, tol, comm, workers)
     for name, target in targets.items():
         if name not in reach:
             phases[name] = _clamped(name, target, curve, packing, comm)

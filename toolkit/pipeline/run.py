@@ -212,9 +212,8 @@ def _run_stages(
     tagged, report = stages.tagging(bonded, pmap, case, comm, t_all)
     timing["packing"] = state.timing.get("packing", time.perf_counter() - t0)
 
-    cal = stages.calibration_stage(
-        case, tagged, state, save, comm=comm, t_all=t_all
-    )  # on its own tagged packing
+    # on the run's own packing, before its voids are cut out (stages.calibration_packing)
+    cal = stages.calibration_stage(case, bonded, state, save, comm=comm, t_all=t_all)
     timing["calibration"] = state.timing["calibration"]
 
     t0 = time.perf_counter()

@@ -183,21 +183,21 @@ def tagging(bonded, pmap, case: Case, comm, t_all: float):
 
 
 def calibration_packing(
-    case: Case,
-    packing=None,
-    *,
-    particles: int | None = None,
-    cache: Path | None = None,
-    phase_map=None,
-    comm=None,
+    case: Case, packing=None, *, particles: int | None = None, cache: Path | None = None, comm=None
 ):
     """The packing a calibration is measured on, and what it is -> ``(packing, description)``.
 
     ``packing`` (a :class:`~toolkit.packing.model.Packing` or the path of a packing file): that one,
     checked to have bonds and, when tagged, the case's solid phases. Without it, the packing the run
-    would use: the case's spec with ``particles`` disks (bonded packing from the packing cache, or
-    generated and cached, as the run's packing stage), tagged with the case's image. An untagged or
-    whole packing keeps its largest bonded cluster (a disk bonded to nothing has no stiffness).
+    would use: the case's bonded packing with ``particles`` disks (from the packing cache, or
+    generated and cached, as the run's packing stage), before the image cuts the void disks out.
+
+    Why before the voids: the calibration matches the single-phase response of the network to a
+    phase's own moduli; a network with the pores cut out answers with the pores in it, and bonds
+    calibrated on it would put the pores' softening into every phase (measured on the 16k
+    oil-shale packing: its single-phase response is 15-27 % below that of the same packing before
+    its 573 void disks were removed). A tagged packing of a case with void phases is therefore
+    measured as given but with a warning.
 
     Raises
     ------
@@ -206,8 +206,9 @@ def calibration_packing(
     InputError
         A packing without bonds, or tagged with phases that are not the case's.
     """
-    from toolkit.errors import InputError
-    from toolkit.tagging import largest_cluster
+    import warnings
+
+    from toolkit.errors import InputError, ToolkitWarning
 
     solid = tuple(p.name for p in case.phases if not p.void)
     if packing is None:
@@ -220,9 +221,7 @@ def calibration_packing(
                 bonded = generate.make_packing(spec, comm=comm)
             root_only(lambda: path.parent.mkdir(parents=True, exist_ok=True), comm)
             store.save_packing(path, bonded, comm)
-        pmap = phase_map if phase_map is not None else case_phase_map(case, require_solid=True)
-        tagged, _ = tags.tag_packing(bonded, pmap, [p.name for p in case.phases if p.void], comm)
-        return tagged, f"{spec.n} disks of the case's packing (seed {spec.seed}), tagged"
+        return bonded, f"the case's bonded packing ({spec.n} disks, seed {spec.seed})"
     where = str(packing) if isinstance(packing, (str, Path)) else f"packing of {packing.n} disks"
     if isinstance(packing, (str, Path)):
         packing = store.load_packing(packing, comm)
@@ -236,10 +235,13 @@ def calibration_packing(
             f"{where}: tagged with phases {', '.join(names)}, "
             f"but the case's solid phases are {', '.join(solid)}"
         )
-    if packing.part is None:
-        keep = largest_cluster(packing)
-        if not keep.all():
-            packing = packing.subset(keep)
+    if names and len(solid) < len(case.phases):
+        warnings.warn(
+            f"{where}: tagged, with the case's void disks cut out: its single-phase response includes "
+            "the pores, which the coefficients then absorb; calibrate on the bonded packing instead",
+            ToolkitWarning,
+            stacklevel=2,
+        )
     return packing, where
 
 
@@ -256,9 +258,9 @@ def case_calibration(
 ):
     """Per-phase bond coefficients of a case, measured on a packing (:mod:`toolkit.calibration.fit`).
 
-    ``packing`` is the packing (or its file) the coefficients are for; without it, the case's packing
-    with ``particles`` disks (default the case's ``[packing] particles``) is made as the run makes it
-    (:func:`calibration_packing`). ``phase_map`` (default: the case's image, read here) decides that
+    ``packing`` is the packing (or its file) the coefficients are for; without it, the case's bonded
+    packing with ``particles`` disks (default the case's ``[packing] particles``) is made as the run
+    makes it (:func:`calibration_packing`). ``phase_map`` (default: the case's image, read here) decides that
     the case has solid. ``started()``, if given, is called once every input is checked, before any
     measuring.
     """
@@ -274,9 +276,7 @@ def case_calibration(
             fractions = case_fractions(case, require_solid=True)
         check_solid(case, fractions)
         preflight(case, spec, None, particles=particles, comm=comm)
-    packing, where = calibration_packing(
-        case, packing, particles=particles, cache=cache, phase_map=phase_map, comm=comm
-    )
+    packing, where = calibration_packing(case, packing, particles=particles, cache=cache, comm=comm)
     if started is not None:
         started()
     bulk, shear = case.moduli_2d(plane)
@@ -287,8 +287,12 @@ def case_calibration(
     return replace(cal, seconds=time.perf_counter() - t0)
 
 
-def calibration_stage(case: Case, tagged, state, save, *, comm, t_all: float):
-    """The run's calibration, on its own tagged packing: from the checkpoint, or measured (and saved)."""
+def calibration_stage(case: Case, bonded, state, save, *, comm, t_all: float):
+    """The run's calibration, on its own packing: from the checkpoint, or measured (and saved).
+
+    ``bonded`` is the run's bonded packing before the image cuts its void disks out (the tagged
+    packing's disks and bonds plus those; :func:`calibration_packing` says why not the tagged one).
+    """
     t0 = time.perf_counter()
     if state.stale_calibration:
         progress(f"[calibration] {state.stale_calibration}: calibrating again on the run's packing")
@@ -297,7 +301,7 @@ def calibration_stage(case: Case, tagged, state, save, *, comm, t_all: float):
         origin = "from the checkpoint"
     else:
         with stage_errors("calibration"):
-            cal = case_calibration(case, packing=tagged, comm=comm)
+            cal = case_calibration(case, packing=bonded, comm=comm)
         origin = f"measured on the run's packing ({cal.solves} static solves)"
         state.calibration = replace(cal, seconds=time.perf_counter() - t0)
         state.timing["calibration"] = time.perf_counter() - t0
