@@ -2,9 +2,8 @@
 
 For each N the script runs, in a child process, the stages of a run on the bundled oil-shale
 image (``examples/oil_shale``, 20 mm): packing (LAMMPS, FIRE), tagging, and the three load cases
-at +e and -e with the default protocol, with the bond coefficients the run calibrates (the
-calibration table, measured once per packing statistics on at most 16,000 disks and then cached,
-is a one-off cost reported apart and left out of the totals).
+at +e and -e with the default protocol, with the bond coefficients the run calibrates (on its
+own bonded packing by static solves; reported apart and left out of the totals).
 It prints per N: seconds per stage, FIRE steps, load steps per relaxation, atom-steps per second,
 peak memory per rank; then
 
@@ -74,8 +73,8 @@ def child(
     tagged, _ = tag_packing(bonded, pmap, voids, comm)
     t_tag = time.perf_counter() - t0
     t0 = time.perf_counter()
-    # the run's own calibration (table cached after its first measurement: a one-off cost)
-    cal = calibrate_case(case, particles=min(n, 16000), r_mean=tagged.mean_radius, comm=comm)
+    # the run's own calibration: on its bonded packing, before the voids are cut out
+    cal = calibrate_case(case, packing=bonded, comm=comm)
     t_cal = time.perf_counter() - t0
     coefficients = cal.coefficients()
     variants = {}
@@ -103,7 +102,7 @@ def child(
         "ranks": comm.Get_size(),
         "seconds": {"packing": t_pack, "tagging": t_tag, "loading": t_load, "total": t_pack + t_tag + t_load},
         "calibration_seconds": t_cal,
-        "calibration_cached": bool(cal.cached),
+        "calibration_solves": int(cal.solves),
         "fire_steps": fire_steps,
         "load_steps_per_relaxation": float(np.mean(load_steps)),
         "load_steps": load_steps,

@@ -1,4 +1,4 @@
-"""The toolkit's cache of derived data (bonded packings, calibration tables) and its damaged entries.
+"""The toolkit's cache of derived data (bonded packings) and its damaged entries.
 
 A cache entry is never the user's fault: one that cannot be read back (a truncated file after a
 full disk or a kill, garbage bytes, arrays of the wrong shape, NaN, a key that is not the one its

@@ -1,2 +1,3 @@
-"""Bond coefficients: per-phase (Kr, Ks, Kb) values and their file, and the dimensionless
-calibration table that maps target moduli (k, mu) to them."""
+"""Bond coefficients: per-phase (Kr, Ks, Kb) values and their file (``coefficients``), the measured
+single-phase response curve of a packing (``response``) and the calibration on a given packing
+that maps target moduli (k, mu) to coefficients (``fit``)."""

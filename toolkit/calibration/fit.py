@@ -17,7 +17,8 @@ Method (what is measured where)
    When an error exceeds ``tol`` the point joins the curve (a Newton step with the exact slope, in
    effect) and the phase is solved again; every measured point serves every later phase. Phases
    are taken farthest first from the measured points, so the curve fills evenly: measured on the
-   16k oil-shale packing, each phase costs one factorisation (``benchmarks/verify_calibration.py``).
+   16k oil-shale packing, four of its six phases cost one factorisation and two cost two; on one
+   rank two points are solved at a time, in threads (``benchmarks/verify_calibration.py``).
 3. A phase whose nu2D is outside the measured range at the grid ends keeps the former clamp: the
    nearest end's ``ks``, ``Kr`` matching the target in the least-squares log sense (geometric mean
    of the k and mu ratios), a :class:`ReachabilityWarning` and ``reachable = False``; its realized
@@ -34,13 +35,13 @@ The former cached table is gone
 -------------------------------
 Before issue 17 a table of (k1, mu1) over seven ``ks`` was measured by damped dynamics on a
 separate calibration packing (another seed, at most 16,000 disks), cached, and every phase
-interpolated through it. Measured on the 16k oil-shale packing (``benchmarks/verify_calibration.py``):
-what the table's coefficients really give on the run's packing misses the targets by up to a few
-per cent, while the two measured grid ends with their exact slopes already predict every phase's
-``ks`` better than the table does; as a starting guess it would save no solve (the grid ends
-must be measured anyway for the reachable range) and cost a damped-dynamics measurement or a
-cache entry. So the table, its cache, the calibration packing, its seed offset and its 16,000
-cap went.
+interpolated through it. Measured on the 16k oil-shale packing (``benchmarks/verify_calibration.py
+--table``): what the table's coefficients really give on the run's packing is -0.15 .. -0.21 %
+off in k and up to -2.3 % in mu, and the table cost 309 s to measure. As a starting guess it
+would save no solve: the grid ends must be measured anyway (the reachable range), and with their
+exact slopes they predict each phase's ks as well as the table does (within 0.2-2.4 % of the
+final ks, the table 0-6 %), and a point's miss is corrected by one Newton step either way.
+So the table, its cache, the calibration packing, its seed offset and its 16,000 cap went.
 """
 
 from __future__ import annotations

@@ -103,8 +103,8 @@ def test_files_exist_and_hold_the_whole_grid(study, data):
         assert set(t) == {"image", "packing", "calibration", "loading", "pscm", "total"}
         assert t["total"] >= t["packing"] + t["calibration"] + t["loading"] and r["time_cold"] >= t["total"]
         assert min(r["steps"].values()) > 0
-    # the second seed of a size reuses the first one's calibration table (same packing statistics)
-    assert [r["calibration_cached"] for r in data["runs"]] == [False, True, False, True]
+    # every run calibrates on its own packing (issue 17): nothing of it is cached
+    assert [r["calibration_cached"] for r in data["runs"]] == [False, False, False, False]
 
 
 @pytest.mark.lammps
@@ -204,7 +204,7 @@ def test_one_seed_has_zero_spread_and_a_looser_tolerance_stops_earlier(study):
     )
     d = res.to_dict()
     assert d["grid"] == {"particles": [300], "tolerances": [3e-3, 3e-4], "seeds": [5]}
-    assert all(r["packing_cached"] and r["calibration_cached"] for r in d["runs"])  # from the module's study
+    assert all(r["packing_cached"] for r in d["runs"])  # from the module's study
     loose, tight = d["settings"]
     assert tight["finest"] and not loose["finest"]
     for s in d["settings"]:
