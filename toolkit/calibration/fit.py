@@ -405,7 +405,7 @@ def calibrate_packing(
     ----------
     packing : Packing
         Bonded, whole or this rank's block of a distributed one (then collective over ``comm``).
-        A whole packing is measured on its largest bonded cluster (rattlers make K singular).
+        Measured on its largest bonded cluster (rattlers make K singular).
     names, bulk, shear : sequences
         The phases and their 2D target moduli, Pa.
     tol : float
@@ -427,12 +427,13 @@ def calibrate_packing(
             continue
         _check_target(name, float(k), float(mu))
         targets[name] = (float(k), float(mu))
-    if packing.part is None:  # a disk or cluster bonded to nothing else has no stiffness
-        from toolkit.tagging import largest_cluster
+    # a disk or cluster bonded to nothing else has no stiffness (K singular): its largest cluster
+    from toolkit.mpi import blocks
+    from toolkit.tagging import largest_cluster
 
-        keep = largest_cluster(packing)
-        if not keep.all():
-            packing = packing.subset(keep)
+    keep = largest_cluster(packing, comm)
+    if reduce.total(int((~keep).sum()), comm):
+        packing = blocks.subset(packing, keep, comm)
     curve = ResponseCurve(float(kb), float(packing.mean_radius))
     workers = 2 if reduce.size(comm) == 1 else 1
     # the reachable range, measured (unit Kr: the response scales with it)
