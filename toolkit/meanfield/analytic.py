@@ -64,6 +64,8 @@ class Estimates:
         }
 
 
+
+
 def default_matrix(fractions: Sequence[float], shear: Sequence[float]) -> int:
     """Index of the matrix phase for Mori-Tanaka: the solid phase with the largest fraction."""
     solid = [(f if m > 0 else -1.0) for f, m in zip(fractions, shear, strict=True)]

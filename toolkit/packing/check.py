@@ -107,7 +107,9 @@ def phase_names_of(g, where: str) -> tuple[str, ...]:
     except (TypeError, ValueError):
         names = None
     if not isinstance(names, list) or not all(isinstance(v, str) for v in names):
-        raise PackingError(f"{where}: attribute 'phase_names' = {_show(raw)} is not a JSON list of strings")
+        raise PackingError(
+            f"{where}: attribute 'phase_names' = {_show(raw)} is not a JSON list of strings"
+        )
     for k, name in enumerate(names):
         if name in names[:k]:
             raise PackingError(f"{where}: attribute 'phase_names' names phase '{name}' twice")
