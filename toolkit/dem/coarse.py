@@ -49,13 +49,35 @@ import scipy.sparse.linalg as spla
 from toolkit.errors import InputError
 from toolkit.mpi import reduce
 
-__all__ = ["CoarseGrid", "coarse_grid", "Correction", "correct"]
+__all__ = ["CoarseGrid", "bilinear_weights", "coarse_grid", "Correction", "correct"]
 
 #: Gauss points of the 2 x 2 rule on [0, 1]
 _GAUSS = 0.5 + 0.5 * np.array([-1.0, 1.0]) / np.sqrt(3.0)
 
 #: floor of every element's smallest eigenvalue, relative to the mean element stiffness (coarse_grid)
 FLOOR = 1e-6
+
+
+def bilinear_weights(nx: int, ny: int, box, x: np.ndarray, y: np.ndarray):
+    """Periodic Q1 shape functions of an nx x ny grid over ``box``: nodes (M, 4), values (M, 4), x
+    and y derivatives (M, 4, 1/m) at positions ``x``, ``y`` (m, any image: wrapped into the cell).
+
+    Node a = ix * ny + iy; the grid geometry :class:`CoarseGrid` and the static solver's coarse
+    space (:mod:`toolkit.dem.twolevel`) share.
+    """
+    xlo, xhi, ylo, yhi = box
+    hx, hy = (xhi - xlo) / nx, (yhi - ylo) / ny
+    ux = ((np.asarray(x) - xlo) / (xhi - xlo) % 1.0) * nx
+    uy = ((np.asarray(y) - ylo) / (yhi - ylo) % 1.0) * ny
+    ix = np.minimum(ux.astype(np.int64), nx - 1)
+    iy = np.minimum(uy.astype(np.int64), ny - 1)
+    fx, fy = ux - ix, uy - iy
+    jx, jy = (ix + 1) % nx, (iy + 1) % ny
+    nid = np.stack([ix * ny + iy, jx * ny + iy, ix * ny + jy, jx * ny + jy], 1)
+    w = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], 1)
+    wx = np.stack([-(1 - fy), 1 - fy, -fy, fy], 1) / hx
+    wy = np.stack([-(1 - fx), -fx, 1 - fx, fx], 1) / hy
+    return nid, w, wx, wy
 
 
 @dataclass(frozen=True)
@@ -91,19 +113,7 @@ class CoarseGrid:
     def weights(self, x: np.ndarray, y: np.ndarray):
         """Nodes (M, 4), values (M, 4) and x, y derivatives (M, 4, 1/m) of the shape functions at
         reference positions ``x``, ``y`` (m, any image: wrapped into the cell)."""
-        xlo, xhi, ylo, yhi = self.box
-        hx, hy = (xhi - xlo) / self.nx, (yhi - ylo) / self.ny
-        ux = ((np.asarray(x) - xlo) / (xhi - xlo) % 1.0) * self.nx
-        uy = ((np.asarray(y) - ylo) / (yhi - ylo) % 1.0) * self.ny
-        ix = np.minimum(ux.astype(np.int64), self.nx - 1)
-        iy = np.minimum(uy.astype(np.int64), self.ny - 1)
-        fx, fy = ux - ix, uy - iy
-        jx, jy = (ix + 1) % self.nx, (iy + 1) % self.ny
-        nid = np.stack([ix * self.ny + iy, jx * self.ny + iy, ix * self.ny + jy, jx * self.ny + jy], 1)
-        w = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], 1)
-        wx = np.stack([-(1 - fy), 1 - fy, -fy, fy], 1) / hx
-        wy = np.stack([-(1 - fx), -fx, 1 - fx, fx], 1) / hy
-        return nid, w, wx, wy
+        return bilinear_weights(self.nx, self.ny, self.box, x, y)
 
     def restrict(self, weights, force: np.ndarray, torque: np.ndarray) -> np.ndarray:
         """P^T r of this rank's disks: (nodes, 2) N, the work conjugate of the nodal displacements."""

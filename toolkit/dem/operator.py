@@ -58,8 +58,20 @@ tallies it (no symmetrisation; at equilibrium the sum is symmetric). To first or
 the reference d and area A are used (the central difference of the decks cancels the second-order
 term). Bending couples do not enter the virial.
 
-Distributed packings (one rank's block, ``packing.part``) are not covered yet: :func:`assemble`
-raises :class:`DistributedNotImplemented`.
+Distributed packings (one rank's block, ``packing.part``)
+---------------------------------------------------------
+Bonds are stored on the rank of their first end; the second end is an own row or a ghost
+(:class:`toolkit.dem.network.BondEnds`). :func:`assemble` then sums this rank's bonds into a
+matrix on own-then-ghost slots (``K`` is (3 (rows + ghosts),) square: the ghost rows hold only this
+rank's bonds' parts of them). A product y = K w (:func:`matvec`) fetches the ghosts' w (one
+``blocks.fetch``), applies the local matrix and sends the sums into ghost rows back to their owners
+(one ``blocks.scatter_add``): y is this rank's rows of the whole K w. :func:`load_vector` folds the
+same way, :func:`bond_forces` fetches the ghost ends, :func:`stress` sums its bonds and reduces the
+three numbers over the ranks in rank order (:func:`toolkit.mpi.reduce.ordered_total`: the same bits
+on every rank). A whole packing makes no collective call and its stress is computed exactly as
+before. :func:`factorise`, :func:`solve` and :func:`static_tensor` are direct serial solves: whole
+packings only (the distributed solve is :mod:`toolkit.dem.twolevel`'s PCG behind
+:class:`toolkit.dem.solver.StaticSolver`).
 """
 
 from __future__ import annotations
@@ -73,11 +85,13 @@ from toolkit.dem.dynamics import bond_k, packing_types
 from toolkit.dem.network import BondEnds, block_matrix, bond_stiffness_matrices, ends_vectors
 from toolkit.dem.stress import CASES
 from toolkit.errors import InputError, ToolkitError
+from toolkit.mpi import blocks, reduce
 
 __all__ = [
     "DistributedNotImplemented",
     "StaticOperator",
     "assemble",
+    "matvec",
     "affine_bond_motion",
     "load_vector",
     "bond_forces",
@@ -89,28 +103,33 @@ __all__ = [
 
 
 class DistributedNotImplemented(ToolkitError, NotImplementedError):
-    """The static operator of a distributed packing (one rank's block) is not implemented yet."""
+    """A direct serial solve (:func:`factorise`) was asked of a distributed packing's block."""
 
 
 @dataclass(frozen=True)
 class StaticOperator:
-    """The tangent stiffness of a whole bonded periodic packing and what its bonds are made of.
+    """The tangent stiffness of a bonded periodic packing (or of one rank's bonds) and its bonds.
 
     Attributes
     ----------
     K : scipy.sparse.bsr_matrix, (3 N, 3 N)
         Symmetric positive semi-definite; null space the two translations on a connected packing
-        with Kb > 0. N/m (translation rows and columns), N (mixed), N m (rotation).
+        with Kb > 0. N/m (translation rows and columns), N (mixed), N m (rotation). For a
+        distributed block: this rank's bonds on own-then-ghost slots, (3 (rows + ghosts),) square
+        (use :func:`matvec` for the rows of the whole K w).
     blocks : (M, 6, 6) ndarray
         Per-bond stiffness on (u1x, u1y, theta1, u2x, u2y, theta2).
     d : (M, 2) ndarray
         Minimum-image bond vectors x1 - x2, m (first end ``i``, second ``j``).
     i, j : (M,) ndarray
-        Rows of the two ends of every bond.
+        Rows of the two ends of every bond (distributed: ``i`` own rows, ``j`` own-then-ghost
+        slots, :class:`~toolkit.dem.network.BondEnds`).
     k : (M, 3) ndarray
         Kr, Ks (N/m), Kb (N m/rad) per bond.
     area : float
         Cell area, m^2.
+    ends : BondEnds, optional
+        The bond ends of a distributed block (None for a whole packing).
     """
 
     K: object
@@ -120,48 +139,111 @@ class StaticOperator:
     j: np.ndarray
     k: np.ndarray
     area: float
+    ends: BondEnds | None = None
+
+    @property
+    def distributed(self) -> bool:
+        return self.ends is not None
+
+    @property
+    def comm(self):
+        return None if self.ends is None else self.ends.comm
+
+    @property
+    def rows(self) -> int:
+        """This rank's disks (all of them for a whole packing)."""
+        return self.K.shape[0] // 3 if self.ends is None else self.ends.rows
 
     @property
     def size(self) -> int:
-        return self.K.shape[0]
+        """DOFs of this rank's rows (3 per disk)."""
+        return 3 * self.rows
+
+    @property
+    def slots(self) -> int:
+        """Own-then-ghost disks the bond arrays index (``K.shape[0] // 3``)."""
+        return self.K.shape[0] // 3
+
+    def extend(self, w: np.ndarray) -> np.ndarray:
+        """Per-DOF ``w`` of own rows (3 rows, any trailing shape) followed by its ghost entries."""
+        if self.ends is None:
+            return w
+        w = np.asarray(w)
+        return self.ends.extend(w.reshape((self.rows, 3) + w.shape[1:])).reshape((-1,) + w.shape[1:])
+
+    def fold(self, z: np.ndarray) -> np.ndarray:
+        """Per-DOF sums on own-then-ghost slots -> own DOFs (the ghost parts sent to their owners).
+
+        ``z`` is (3 slots,) or (3 slots, k): one ``scatter_add`` for all columns.
+        """
+        if self.ends is None:
+            return z[: self.size]
+        z = np.asarray(z, float)
+        return self.fold_slots(z.reshape((self.slots, 3) + z.shape[1:])).reshape((self.size,) + z.shape[1:])
+
+    def fold_slots(self, values: np.ndarray) -> np.ndarray:
+        """Per-disk sums on own-then-ghost slots (slots, ...) -> own rows (rows, ...) (one scatter_add)."""
+        values = np.asarray(values, float)
+        rows = self.rows
+        if self.ends is None:
+            return values[:rows]
+        width = int(np.prod(values.shape[1:], dtype=np.int64))
+        e = self.ends
+        offsets = tuple(width * o for o in e.packing.part.offsets)
+        index = (width * e.ghosts[:, None] + np.arange(width)).ravel()
+        back = blocks.scatter_add(e.comm, offsets, index, values[rows:].ravel(), rows * width)
+        return values[:rows] + back.reshape(values[:rows].shape)
 
     def dofs(self) -> np.ndarray:
-        """(M, 6) DOF indices of every bond's block."""
+        """(M, 6) DOF indices of every bond's block (own-then-ghost slots for a distributed block)."""
         i, j = self.i, self.j
         return np.column_stack([3 * i, 3 * i + 1, 3 * i + 2, 3 * j, 3 * j + 1, 3 * j + 2])
 
 
-def assemble(packing, coefficients: Coefficients) -> StaticOperator:
-    """The tangent stiffness of a whole bonded periodic packing (module notes).
+def assemble(packing, coefficients: Coefficients, comm=None) -> StaticOperator:
+    """The tangent stiffness of a bonded periodic packing, or of this rank's bonds (module notes).
 
     Parameters
     ----------
     packing : Packing
-        Whole (``part is None``), bonded, periodic; tagged or untagged (one phase).
+        Whole (``part is None``), or this rank's block of a distributed one (then collective over
+        ``comm``); bonded, periodic; tagged or untagged (one phase).
     coefficients : Coefficients
         Per-phase Kr, Ks, Kb; bonds between phases by the series rule (as the data file).
+    comm : mpi4py communicator, optional
+        Needed for a distributed packing.
 
     Raises
     ------
-    DistributedNotImplemented
-        For one rank's block of a distributed packing.
     InputError
-        For a packing without bonds.
+        For a packing without bonds, or a distributed one without ``comm``.
     """
-    if packing.part is not None:
-        raise DistributedNotImplemented(
-            "static operator: a distributed packing (one rank's block) is not supported yet; "
-            "pass the whole packing"
-        )
     if not packing.n_bonds:
         raise InputError("packing has no bonds: nothing to load")
-    ends = BondEnds(packing, None)
-    _, _, names = packing_types(packing)
+    ends = BondEnds(packing, comm)
+    _, _, names = packing_types(packing, ends.comm)
     k = bond_k(packing, coefficients.for_packing(names), ends=ends)
     d, _ = ends_vectors(packing, ends)
     H = bond_stiffness_matrices(d, k)
-    K = block_matrix(H, ends.i, ends.slot, packing.n)
-    return StaticOperator(K=K, blocks=H, d=d, i=ends.i, j=ends.slot, k=k, area=float(packing.area))
+    slots = packing.rows + len(ends.ghosts)
+    K = block_matrix(H, ends.i, ends.slot, slots)
+    return StaticOperator(
+        K=K,
+        blocks=H,
+        d=d,
+        i=ends.i,
+        j=ends.slot,
+        k=k,
+        area=float(packing.area),
+        ends=None if ends.comm is None else ends,
+    )
+
+
+def matvec(op: StaticOperator, w: np.ndarray) -> np.ndarray:
+    """K w on this rank's rows, ``w`` (3 rows,) or (3 rows, k) (collective for a distributed block)."""
+    if op.ends is None:
+        return op.K @ w
+    return op.fold(op.K @ op.extend(w))
 
 
 def _strain(strain) -> tuple[float, float, float]:
@@ -189,16 +271,18 @@ def affine_bond_motion(d: np.ndarray, strain) -> np.ndarray:
 def load_vector(op: StaticOperator, strain) -> np.ndarray:
     """f = -sum_b P_b^T K_b a_b, (3 N,): the load on the periodic fluctuation of strain (exx, eyy, gxy)."""
     g = np.einsum("mab,mb->ma", op.blocks, affine_bond_motion(op.d, strain))
-    return -np.bincount(op.dofs().ravel(), g.ravel(), op.size)
+    if op.ends is None:
+        return -np.bincount(op.dofs().ravel(), g.ravel(), op.size)
+    return -op.fold(np.bincount(op.dofs().ravel(), g.ravel(), 3 * op.slots))
 
 
 def bond_forces(op: StaticOperator, w: np.ndarray, strain) -> np.ndarray:
     """(M, 6) generalised bond forces K_b (P_b w + a_b): minus the force and torque on each end.
 
     ``w`` is the periodic fluctuation (3 N,) (positions and orientations beyond the affine motion
-    of ``strain``).
+    of ``strain``): this rank's rows of a distributed block (the ghost ends fetched, collective).
     """
-    q = np.asarray(w, float)[op.dofs()] + affine_bond_motion(op.d, strain)
+    q = op.extend(np.asarray(w, float).ravel())[op.dofs()] + affine_bond_motion(op.d, strain)
     return np.einsum("mab,mb->ma", op.blocks, q)
 
 
@@ -206,13 +290,15 @@ def stress(op: StaticOperator, w: np.ndarray, strain) -> np.ndarray:
     """Average stress (xx, yy, xy), Pa per unit thickness, tension positive, as compute stress/atom sums it.
 
     sigma_ab = -(1/A) sum_b d_a f1_b with f1 = -(K_b q_b)[:2] the bond's force on its first disk;
-    xy = d_x f1_y (LAMMPS's tally), reference d and A (first order in the strain).
+    xy = d_x f1_y (LAMMPS's tally), reference d and A (first order in the strain). A distributed
+    block's sums are reduced in rank order (collective; the same bits on every rank).
     """
     g = bond_forces(op, w, strain)
     d = op.d
-    return (
-        np.array([np.sum(d[:, 0] * g[:, 0]), np.sum(d[:, 1] * g[:, 1]), np.sum(d[:, 0] * g[:, 1])]) / op.area
-    )
+    sums = np.array([np.sum(d[:, 0] * g[:, 0]), np.sum(d[:, 1] * g[:, 1]), np.sum(d[:, 0] * g[:, 1])])
+    if op.ends is not None:
+        sums = np.asarray(reduce.ordered_total(sums, op.comm), float)
+    return sums / op.area
 
 
 def factorise(op: StaticOperator, *, pin: int = 0):
@@ -220,9 +306,19 @@ def factorise(op: StaticOperator, *, pin: int = 0):
 
     The translations are removed by fixing ux, uy of disk ``pin``; the reduced matrix is then
     positive definite on a connected packing with Kb > 0. ``lu.solve(f[keep])`` gives w[keep].
+
+    Raises
+    ------
+    DistributedNotImplemented
+        For a distributed block (solve it with :class:`toolkit.dem.solver.StaticSolver`).
     """
     import scipy.sparse.linalg as spla
 
+    if op.ends is not None:
+        raise DistributedNotImplemented(
+            "static operator: a direct factorisation needs the whole packing; a distributed block "
+            "is solved by toolkit.dem.solver.StaticSolver (PCG)"
+        )
     keep = np.ones(op.size, bool)
     keep[[3 * pin, 3 * pin + 1]] = False
     # symmetric mode (minimum degree on A^T + A, diagonal pivots): the matrix is SPD. Measured on

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from toolkit.calibration.coefficients import BondStiffness, Coefficients
-from toolkit.dem.operator import DistributedNotImplemented, assemble, load_vector, solve, static_tensor
+from toolkit.dem.operator import assemble, load_vector, solve, static_tensor
 from toolkit.packing.lattice import lattice_stiffness, triangular_lattice
 
 KR = 1e7  # N/m per unit thickness
@@ -56,7 +56,8 @@ def test_K_is_symmetric_psd_with_exactly_the_two_translations_as_null_space(pack
     assert np.linalg.norm(null - T @ (T.T @ null)) < 1e-8
 
 
-def test_distributed_packing_is_refused_clearly():
+def test_distributed_block_without_its_communicator_is_refused_clearly():
+    from toolkit.errors import InputError
     from toolkit.packing.model import Part
 
     p = triangular_lattice(4, 4)
@@ -69,8 +70,26 @@ def test_distributed_packing_is_refused_clearly():
         radius_sq_sum=float((p.radius**2).sum()),
         radius_max=float(p.radius.max()),
     )
-    with pytest.raises(DistributedNotImplemented, match="distributed packing"):
+    with pytest.raises(InputError, match="communicator"):
         assemble(replace(half, part=part), coefficients(p.mean_radius))
+
+
+def test_whole_packing_matvec_is_K_and_stress_is_unchanged():
+    """The serial path of the distributed-aware functions: matvec is K @ w, stress as before."""
+    from toolkit.dem.operator import bond_forces, matvec, stress
+
+    p = triangular_lattice(6, 6)
+    op = assemble(p, coefficients(p.mean_radius))
+    assert op.ends is None and op.rows == p.n and op.slots == p.n
+    w = np.random.default_rng(0).normal(size=op.size) * 1e-6
+    assert np.array_equal(matvec(op, w), op.K @ w)
+    g = bond_forces(op, w, (1e-4, 0.0, 2e-4))
+    d = op.d
+    # the former expression, bit for bit
+    expected = (
+        np.array([np.sum(d[:, 0] * g[:, 0]), np.sum(d[:, 1] * g[:, 1]), np.sum(d[:, 0] * g[:, 1])]) / op.area
+    )
+    assert np.array_equal(stress(op, w, (1e-4, 0.0, 2e-4)), expected)
 
 
 # -- 2. K against LAMMPS ---------------------------------------------------------------------------
