@@ -71,7 +71,11 @@ class Options:
     rotation : bool
         Prolong the field's rotation to the disks' theta (else theta is left to the fine level).
     combine : str
-        ``"additive"`` or ``"multiplicative"``.
+        ``"additive"``, ``"multiplicative"`` (symmetric coarse-block-coarse) or ``"deflation"``
+        (A-DEF2: block then coarse, from the start w0 = Q f; one product with K per application).
+    ordering : str
+        Fill-reducing ordering of the block LUs: ``"mmd"`` (SuperLU's minimum degree on A^T + A)
+        or ``"nd"`` (geometric nested dissection of the disks, then SuperLU in natural order).
     coarse : bool
         Use the coarse level at all (False: block-Jacobi alone, for measurements).
     """
@@ -81,15 +85,19 @@ class Options:
     spacing: float = 4.0
     max_nodes: int = 4096
     rotation: bool = True
-    combine: str = "multiplicative"
+    combine: str = "deflation"
     coarse: bool = True
+    ordering: str = "mmd"
 
     def __post_init__(self):
         if self.split not in ("geometric", "index"):
             raise InputError(f"two-level options: split={self.split!r} must be 'geometric' or 'index'")
-        if self.combine not in ("additive", "multiplicative"):
+        if self.ordering not in ("mmd", "nd"):
+            raise InputError(f"two-level options: ordering={self.ordering!r} must be 'mmd' or 'nd'")
+        if self.combine not in ("additive", "multiplicative", "deflation"):
             raise InputError(
-                f"two-level options: combine={self.combine!r} must be 'additive' or 'multiplicative'"
+                f"two-level options: combine={self.combine!r} must be 'additive', 'multiplicative' "
+                "or 'deflation'"
             )
         if not (self.max_rows >= 1 and self.max_nodes >= 4 and self.spacing >= 1.0):
             raise InputError(
@@ -98,15 +106,46 @@ class Options:
             )
 
 
-def splu_symmetric(A):
-    """``splu`` of a symmetric positive definite matrix: minimum degree on A^T + A, diagonal pivots
-    (as :func:`toolkit.dem.operator.factorise`)."""
+def splu_symmetric(A, permc_spec: str = "MMD_AT_PLUS_A"):
+    """``splu`` of a symmetric positive definite matrix: minimum degree on A^T + A (or ``NATURAL``
+    for a matrix already ordered), diagonal pivots (as :func:`toolkit.dem.operator.factorise`)."""
     return spla.splu(
         sp.csc_matrix(A),
-        permc_spec="MMD_AT_PLUS_A",
+        permc_spec=permc_spec,
         diag_pivot_thresh=0.0,
         options={"SymmetricMode": True},
     )
+
+
+#: nested dissection stops at parts of this many disks (ordered as they are)
+_ND_LEAF = 64
+
+
+def _nested_dissection(graph, xy: np.ndarray, index: np.ndarray) -> list[np.ndarray]:
+    """Disks ``index`` in nested-dissection order: the half below the median of the longer axis
+    less its disks bonded to the other half, the other half, then those (the separator) last."""
+    if len(index) <= _ND_LEAF:
+        return [index]
+    pts = xy[index]
+    axis = int(np.argmax(pts.max(axis=0) - pts.min(axis=0)))
+    cut = len(index) // 2
+    order = np.argpartition(pts[:, axis], cut)
+    low, high = index[order[:cut]], index[order[cut:]]
+    touch = np.asarray(graph[low][:, high].sum(axis=1)).ravel() > 0
+    return _nested_dissection(graph, xy, low[~touch]) + _nested_dissection(graph, xy, high) + [low[touch]]
+
+
+def _nd_permutation(A, xy: np.ndarray) -> np.ndarray:
+    """DOF permutation of the 3-DOF-per-disk matrix ``A`` (disks at ``xy``) by nested dissection.
+
+    Measured on 5k-20k-disk lattice blocks: LU 4-11 x faster than MMD_AT_PLUS_A, fill 1.2-1.8 x
+    lower; on the 16k random packing MMD is better (fill 106 vs 201 per DOF), hence an option.
+    """
+    n = A.shape[0] // 3
+    b = sp.bsr_matrix(A, blocksize=(3, 3))
+    graph = sp.csr_matrix((np.ones(len(b.indices)), b.indices, b.indptr), shape=(n, n))
+    order = np.concatenate(_nested_dissection(graph, np.asarray(xy, float), np.arange(n)))
+    return (3 * order[:, None] + np.arange(3)).ravel()
 
 
 def _bisect(xy: np.ndarray, index: np.ndarray, parts: int) -> list[np.ndarray]:
@@ -145,15 +184,16 @@ class BlockJacobi:
             self.parts = [np.asarray(a) for a in np.array_split(np.arange(rows), parts)]
         own = _own_block(op)
         whole = not op.distributed and parts == 1  # the singular K itself: pin as factorise does
-        self._dofs, self._keep, self._lu = [], [], []
+        self._dofs, self._lu = [], []
         for part in self.parts:
             dofs = _dofs(part)
-            keep = np.ones(len(dofs), bool)
-            if whole:
-                keep[:2] = False
-            dofs = dofs[keep] if whole else dofs
+            if options.ordering == "nd":
+                dofs = dofs[_nd_permutation(own[dofs][:, dofs], np.asarray(xy, float)[part])]
+            if whole:  # pin ux, uy of the first disk as factorise does
+                dofs = dofs[~np.isin(dofs, dofs[np.argsort(dofs)[:2]])]
             self._dofs.append(dofs)
-            self._lu.append(splu_symmetric(own[dofs][:, dofs]))
+            spec = "NATURAL" if options.ordering == "nd" else "MMD_AT_PLUS_A"
+            self._lu.append(splu_symmetric(own[dofs][:, dofs], spec))
         self.fill = int(sum(lu.L.nnz + lu.U.nnz for lu in self._lu))
 
     def apply(self, r: np.ndarray) -> np.ndarray:
@@ -309,9 +349,20 @@ class TwoLevel:
             return self.blocks.apply(r)
         if self.options.combine == "additive":
             return self.blocks.apply(r) + self.coarse.apply(r)
+        if self.options.combine == "deflation":  # A-DEF2: residuals already have P^T r = 0 (start)
+            m = self.blocks.apply(r)
+            return m + self.coarse.apply(r - matvec(self.op, m))
         y = self.coarse.apply(r)
         m = self.blocks.apply(r - matvec(self.op, y))
         return y + m - self.coarse.apply(matvec(self.op, m))
+
+    @property
+    def deflates(self) -> bool:
+        return self.coarse is not None and self.options.combine == "deflation"
+
+    def start(self, f: np.ndarray) -> np.ndarray:
+        """The first iterate: Q f for the deflation variant (so that P^T r = 0), else zero."""
+        return self.coarse.apply(f) if self.deflates else np.zeros_like(f)
 
 
 @dataclass(frozen=True)
@@ -375,11 +426,11 @@ def pcg(op, precond: TwoLevel, f: np.ndarray, n: int, *, rtol: float, maxiter: i
     f = _remove_translation(np.asarray(f, float).reshape(op.size, -1), n, comm)
     fnorm = np.sqrt(np.asarray(reduce.ordered_total(_dots(f, f), comm), float))
     goal = rtol * fnorm
-    w = np.zeros_like(f)
-    r = f.copy()
+    w = precond.start(f)
+    r = f - matvec(op, w) if precond.deflates else f.copy()  # the same decision on every rank
+    rnorm = np.sqrt(np.asarray(reduce.ordered_total(_dots(r, r), comm), float))
     iterations = np.zeros(f.shape[1], np.int64)
-    active = np.flatnonzero(fnorm > goal)
-    rnorm = fnorm.copy()
+    active = np.flatnonzero(rnorm > goal)
     for _ in range(_RESTARTS + 1):
         if not len(active):
             break

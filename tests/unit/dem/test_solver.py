@@ -114,6 +114,7 @@ def test_coarse_prolongation_is_exact_on_affine_fields():
         dict(max_rows=80, split="index", combine="additive"),
         dict(max_rows=120, rotation=False),
         dict(max_rows=100, coarse=False),
+        dict(max_rows=90, combine="multiplicative", ordering="nd"),
     ],
 )
 def test_pcg_with_a_forced_block_split_gives_the_direct_solution(options):
