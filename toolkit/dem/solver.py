@@ -19,7 +19,45 @@ Interface (what callers rely on)
 - ``tensor(cases=CASES) -> (3, 3)``: columns the stresses of unit strains.
 - ``bond_motion(w, strain) -> (M, 6)``: every own bond's total motion (affine + fluctuation) on
   its two ends, for energy derivatives (the calibration's dC/d(Ks/Kr)).
-- ``seconds``: dict of the cost (assemble, factorise, solve), s.
+- ``seconds``: dict of the cost (assemble, factorise, solve), s; for PCG ``factorise`` is the
+  block LUs plus the coarse grid (split in ``precond.seconds``: blocks, coarse).
+- ``solve_many(strains)``: :meth:`solve` of several strains; PCG iterates them together (one
+  product with K, one block solve, one coarse solve per iteration for all), so ``tensor()`` costs
+  about one solve's communication. ``Solution.iterations`` is the PCG count (0 for the direct solve).
+- ``method="pcg"`` (keyword, optional) forces PCG on a whole packing (tests, measurements);
+  ``options`` (:class:`toolkit.dem.twolevel.Options`) its preconditioner.
+
+Which method
+------------
+A whole packing (one rank): one ``splu`` for all strains (:func:`toolkit.dem.operator.factorise`),
+unchanged. A distributed block: :func:`toolkit.dem.twolevel.pcg` with block-Jacobi LUs of each
+rank's block and the Galerkin coarse grid (module notes there); w is returned with zero mean
+translation (the direct solve pins disk 0; the stress does not depend on it).
+
+Measured (``benchmarks/bench_static_mpi.py``, this 2-core machine shared with other jobs, so
+seconds are +-30 %; 16k = the oil-shale packing, 15,359 disks, 31,239 bonds, six phases with Kr
+spread geometrically 1 .. contrast):
+
+============================  ==========  ==========  =============================================
+16k, three unit cases          contrast 1  1000:1      notes
+============================  ==========  ==========  =============================================
+serial splu, 1 rank            1.3 s       1.1 s       assemble 0.1, LU 0.9-1.1, 3 solves 0.1
+PCG, 2 ranks (default)         5.0 s       6.0 s       34-35 / 43-45 iterations; LU + coarse 1.0-1.1 s
+============================  ==========  ==========  =============================================
+
+At 1000:1 on 2 ranks (iterations of the three cases): deflation (A-DEF2, the default) 45, 43, 44
+and the symmetric coarse-block-coarse product 45, 43, 44 (two more products with K per
+iteration: 7.1 s against 4.7 s of solve), additive 63, 62, 62; the field's rotation prolonged to
+theta 44 against 50 with theta left to the fine level; coarse spacing 2 / 4 / 8 diameters: 26 /
+44 / 72 iterations (3844 / 961 / 225 nodes; spacing 2 costs 1.5 s of coarse set-up for 0.5 s
+less solve). Sub-blocks of 2000 disks: 96 iterations (bisection), 61 (index strips), against 44
+with one block per rank. C within 1e-10 of the serial splu, true residuals 6e-11 .. 1e-10.
+
+At scale the exact block solves dominate: a tagged 500 x 500 lattice (241,217 disks, oil-shale
+image, 1000:1) on 2 ranks: 89 iterations, set-up 33 s (LUs of 7 strips of 20k disks per rank,
+nested dissection, fill 180 per DOF), solve 158 s, 2.0 GB per rank. The 1M figures are in the
+benchmark's report. Plain block-Jacobi, an exact LU per rank block and a bilinear coarse grid,
+is not the cheap iteration the 16k 2x target needs: each iteration costs about one direct solve.
 """
 
 from __future__ import annotations

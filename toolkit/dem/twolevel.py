@@ -18,10 +18,13 @@ conjugate gradient (:func:`pcg`) preconditioned by two levels:
   rank factorises the same matrix once. It is exact on what the grid represents: P^T K P U =
   P^T K (P U) for every nodal field U, and P reproduces an affine displacement with its rotation.
 
-The two combine additively (M = B + Q, Q = P A_c^-1 P^T, B the block-Jacobi inverse) or
+The two combine additively (M = B + Q, Q = P A_c^-1 P^T, B the block-Jacobi inverse),
 multiplicatively (the symmetric coarse-block-coarse product, error propagator
-(I - Q K)(I - B K)(I - Q K); two more products with K per application). Which converges in fewer
-iterations and seconds is measured in the module notes of :mod:`toolkit.dem.solver`.
+(I - Q K)(I - B K)(I - Q K); two more products with K per application) or, the default, as the
+deflation A-DEF2 of Tang, Nabben, Vuik and Erlangga (2009, J. Sci. Comput. 39: M = B + Q (I - K B)
+from the start w0 = Q f, so that every residual has P^T r = 0; one more product with K per
+application): the same iterations as the symmetric product for one product fewer. Measured in the
+module notes of :mod:`toolkit.dem.solver`.
 
 The rigid translations (K's null space)
 ---------------------------------------
