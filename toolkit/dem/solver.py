@@ -55,9 +55,13 @@ with one block per rank. C within 1e-10 of the serial splu, true residuals 6e-11
 
 At scale the exact block solves dominate: a tagged 500 x 500 lattice (241,217 disks, oil-shale
 image, 1000:1) on 2 ranks: 89 iterations, set-up 33 s (LUs of 7 strips of 20k disks per rank,
-nested dissection, fill 180 per DOF), solve 158 s, 2.0 GB per rank. The 1M figures are in the
-benchmark's report. Plain block-Jacobi, an exact LU per rank block and a bilinear coarse grid,
-is not the cheap iteration the 16k 2x target needs: each iteration costs about one direct solve.
+nested dissection, fill 180 per DOF), solve 158 s, 2.0 GB per rank. The 1000 x 1000 lattice
+(964,737 disks after the image's pores, 2,880,347 bonds, same options, 25 strips per rank,
+coarse grid capped at 4096 nodes, i.e. ~8 diameters): 199-211 iterations, assemble 6.4 s, LUs
+50 s + coarse 3.7 s, solve 1092 s (5.2 s per iteration for the three cases), 6.4 GB per rank.
+Plain block-Jacobi (an exact LU per block) with a bilinear coarse grid is not the cheap iteration
+the targets need: an iteration costs about one direct solve of the rank's block, and the count
+grows with N once the coarse grid is capped (89 at 241k, 210 at 965k).
 """
 
 from __future__ import annotations
