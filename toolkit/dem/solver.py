@@ -19,7 +19,49 @@ Interface (what callers rely on)
 - ``tensor(cases=CASES) -> (3, 3)``: columns the stresses of unit strains.
 - ``bond_motion(w, strain) -> (M, 6)``: every own bond's total motion (affine + fluctuation) on
   its two ends, for energy derivatives (the calibration's dC/d(Ks/Kr)).
-- ``seconds``: dict of the cost (assemble, factorise, solve), s.
+- ``seconds``: dict of the cost (assemble, factorise, solve), s; for PCG ``factorise`` is the
+  block LUs plus the coarse grid (split in ``precond.seconds``: blocks, coarse).
+- ``solve_many(strains)``: :meth:`solve` of several strains; PCG iterates them together (one
+  product with K, one block solve, one coarse solve per iteration for all), so ``tensor()`` costs
+  about one solve's communication. ``Solution.iterations`` is the PCG count (0 for the direct solve).
+- ``method="pcg"`` (keyword, optional) forces PCG on a whole packing (tests, measurements);
+  ``options`` (:class:`toolkit.dem.twolevel.Options`) its preconditioner.
+
+Which method
+------------
+A whole packing (one rank): one ``splu`` for all strains (:func:`toolkit.dem.operator.factorise`),
+unchanged. A distributed block: :func:`toolkit.dem.twolevel.pcg` with block-Jacobi LUs of each
+rank's block and the Galerkin coarse grid (module notes there); w is returned with zero mean
+translation (the direct solve pins disk 0; the stress does not depend on it).
+
+Measured (``benchmarks/bench_static_mpi.py``, this 2-core machine shared with other jobs, so
+seconds are +-30 %; 16k = the oil-shale packing, 15,359 disks, 31,239 bonds, six phases with Kr
+spread geometrically 1 .. contrast):
+
+============================  ==========  ==========  =============================================
+16k, three unit cases          contrast 1  1000:1      notes
+============================  ==========  ==========  =============================================
+serial splu, 1 rank            1.3 s       1.1 s       assemble 0.1, LU 0.9-1.1, 3 solves 0.1
+PCG, 2 ranks (default)         5.0 s       6.0 s       34-35 / 43-45 iterations; LU + coarse 1.0-1.1 s
+============================  ==========  ==========  =============================================
+
+At 1000:1 on 2 ranks (iterations of the three cases): deflation (A-DEF2, the default) 45, 43, 44
+and the symmetric coarse-block-coarse product 45, 43, 44 (two more products with K per
+iteration: 7.1 s against 4.7 s of solve), additive 63, 62, 62; the field's rotation prolonged to
+theta 44 against 50 with theta left to the fine level; coarse spacing 2 / 4 / 8 diameters: 26 /
+44 / 72 iterations (3844 / 961 / 225 nodes; spacing 2 costs 1.5 s of coarse set-up for 0.5 s
+less solve). Sub-blocks of 2000 disks: 96 iterations (bisection), 61 (index strips), against 44
+with one block per rank. C within 1e-10 of the serial splu, true residuals 6e-11 .. 1e-10.
+
+At scale the exact block solves dominate: a tagged 500 x 500 lattice (241,217 disks, oil-shale
+image, 1000:1) on 2 ranks: 89 iterations, set-up 33 s (LUs of 7 strips of 20k disks per rank,
+nested dissection, fill 180 per DOF), solve 158 s, 2.0 GB per rank. The 1000 x 1000 lattice
+(964,737 disks after the image's pores, 2,880,347 bonds, same options, 25 strips per rank,
+coarse grid capped at 4096 nodes, i.e. ~8 diameters): 199-211 iterations, assemble 6.4 s, LUs
+50 s + coarse 3.7 s, solve 1092 s (5.2 s per iteration for the three cases), 6.4 GB per rank.
+Plain block-Jacobi (an exact LU per block) with a bilinear coarse grid is not the cheap iteration
+the targets need: an iteration costs about one direct solve of the rank's block, and the count
+grows with N once the coarse grid is capped (89 at 241k, 210 at 965k).
 """
 
 from __future__ import annotations
@@ -30,8 +72,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from toolkit.calibration.coefficients import Coefficients
-from toolkit.dem import operator
+from toolkit.dem import operator, twolevel
 from toolkit.dem.stress import CASES
+from toolkit.errors import InputError
+from toolkit.mpi import reduce
 
 __all__ = ["Solution", "StaticSolver", "unit_strain"]
 
@@ -70,39 +114,95 @@ class StaticSolver:
         Needed for a distributed packing.
     rtol : float
         Relative residual an iterative solve stops at.
+    method : str
+        ``"auto"`` (direct for a whole packing, PCG for a distributed block), ``"direct"`` or
+        ``"pcg"`` (PCG on a whole packing too: for tests and measurements).
+    options : toolkit.dem.twolevel.Options, optional
+        The PCG's preconditioner (defaults: the measured choice).
     """
 
-    def __init__(self, packing, coefficients: Coefficients, *, comm=None, rtol: float = RTOL):
+    def __init__(
+        self,
+        packing,
+        coefficients: Coefficients,
+        *,
+        comm=None,
+        rtol: float = RTOL,
+        method: str = "auto",
+        options: twolevel.Options | None = None,
+    ):
+        if method not in ("auto", "direct", "pcg"):
+            raise InputError(f"static solver: method={method!r} must be 'auto', 'direct' or 'pcg'")
+        if not (np.isfinite(rtol) and 0.0 < rtol < 1.0):
+            raise InputError(f"static solver: rtol={rtol!r} must be in (0, 1)")
+        distributed = packing.part is not None
+        if distributed and method == "direct":
+            raise operator.DistributedNotImplemented(
+                "static solver: method='direct' needs the whole packing; a distributed block is solved by PCG"
+            )
         self.packing, self.comm, self.rtol = packing, comm, rtol
+        self.iterative = distributed or method == "pcg"
         self.seconds = {"assemble": 0.0, "factorise": 0.0, "solve": 0.0}
         t0 = time.perf_counter()
-        self.op = operator.assemble(packing, coefficients)
+        self.op = operator.assemble(packing, coefficients, comm if distributed else None)
         self.seconds["assemble"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        self._lu, self._keep = operator.factorise(self.op)
+        if self.iterative:
+            self.precond = twolevel.TwoLevel(self.op, packing, options or twolevel.Options())
+        else:
+            self._lu, self._keep = operator.factorise(self.op)
         self.seconds["factorise"] = time.perf_counter() - t0
+
+    def _norm(self, v: np.ndarray) -> np.ndarray:
+        """Column norms over all ranks."""
+        part = np.einsum("ij,ij->j", v, v)
+        return np.sqrt(np.asarray(reduce.ordered_total(part, self.op.comm), float))
 
     def solve(self, strain) -> Solution:
         """The fluctuation and stress of one strain (exx, eyy, gxy)."""
+        return self.solve_many([strain])[0]
+
+    def solve_many(self, strains) -> list[Solution]:
+        """:meth:`solve` of every strain; the PCG iterates all of them together (shared products)."""
         t0 = time.perf_counter()
-        e = tuple(float(v) for v in np.asarray(strain, float).ravel())
-        f = operator.load_vector(self.op, e)
-        w = np.zeros(self.op.size)
-        w[self._keep] = self._lu.solve(f[self._keep])
-        r = self.op.K @ w - f
-        residual = float(np.linalg.norm(r) / max(np.linalg.norm(f), 1e-300))
-        sigma = operator.stress(self.op, w, e)
+        es = [tuple(float(v) for v in np.asarray(e, float).ravel()) for e in strains]
+        f = np.column_stack([operator.load_vector(self.op, e) for e in es])
+        if self.iterative:
+            # the true residual of f less its mean force (round-off: K w cannot balance it)
+            result = twolevel.pcg(self.op, self.precond, f, self.packing.n, rtol=self.rtol)
+            w, iterations, residual = result.w, result.iterations, result.residual
+        else:
+            w = np.zeros_like(f)
+            for c in range(f.shape[1]):
+                w[self._keep, c] = self._lu.solve(f[self._keep, c])
+            iterations = np.zeros(f.shape[1], np.int64)
+            residual = self._norm(operator.matvec(self.op, w) - f) / np.maximum(self._norm(f), 1e-300)
+        out = [
+            Solution(
+                strain=e,
+                w=w[:, c].reshape(-1, 3),
+                stress=operator.stress(self.op, w[:, c], e),
+                residual=float(residual[c]),
+                iterations=int(iterations[c]),
+            )
+            for c, e in enumerate(es)
+        ]
         self.seconds["solve"] += time.perf_counter() - t0
-        return Solution(strain=e, w=w.reshape(-1, 3), stress=sigma, residual=residual)
+        return out
 
     def tensor(self, cases=CASES) -> np.ndarray:
         """C (3 x 3 Voigt, engineering shear, Pa per unit thickness); NaN columns for cases not asked."""
         C = np.full((3, 3), np.nan)
-        for case in cases:
-            C[:, CASES.index(case)] = self.solve(unit_strain(case)).stress
+        cases = list(cases)
+        for case, sol in zip(cases, self.solve_many([unit_strain(c) for c in cases]), strict=True):
+            C[:, CASES.index(case)] = sol.stress
         return C
 
     def bond_motion(self, w: np.ndarray, strain) -> np.ndarray:
-        """(M, 6) total motion of every own bond on (u1x, u1y, theta1, u2x, u2y, theta2)."""
-        w = np.asarray(w, float).reshape(-1)
+        """(M, 6) total motion of every own bond on (u1x, u1y, theta1, u2x, u2y, theta2).
+
+        ``w`` is this rank's rows (rows, 3); a distributed block's ghost ends are fetched
+        (collective).
+        """
+        w = self.op.extend(np.asarray(w, float).reshape(-1))
         return w[self.op.dofs()] + operator.affine_bond_motion(self.op.d, strain)
