@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -137,14 +137,30 @@ def solve_states(
         if "singular" not in str(exc):
             raise
         return None, f"the linear operator is singular ({exc})"
-    solutions = {}
+    # one solve of every case at its first strain (the PCG iterates them together); K w = f is
+    # linear in the strain, so the state of -e is exactly minus that of +e (no second solve)
+    todo = [(case, float(e)) for case, e in todo]
+    first = {}
     for case, e in todo:
-        sol = solver.solve(_unit(case, e))
-        solutions[(case, float(e))] = sol
+        first.setdefault(case, e)
+    solved = dict(zip(first, solver.solve_many([_unit(c, e) for c, e in first.items()]), strict=True))
+    solutions = {(case, e): _scaled(solved[case], e / first[case]) for case, e in todo}
     finite = reduce.minimum(float(all(np.isfinite(s.w).all() for s in solutions.values())), comm)
     if not finite:
         return None, "the static solve gave a non-finite state (a singular network)"
     return StaticStates(packing, solutions, dict(solver.seconds)), None
+
+
+def _scaled(sol, factor: float):
+    """The solution of ``factor`` times its strain (the state of a linear system scales with its load)."""
+    if factor == 1.0:
+        return sol
+    return replace(
+        sol,
+        strain=tuple(factor * v for v in sol.strain),
+        w=factor * sol.w,
+        stress=factor * sol.stress,
+    )
 
 
 def _unit(case: str, e: float) -> np.ndarray:

@@ -124,13 +124,12 @@ def test_a_perturbed_solved_state_is_finished_by_dynamics(pack, coeffs, static, 
     """A solved state 10 % short of equilibrium (w scaled by 0.9) is refused by LAMMPS (residual
     above force_tol) and damped dynamics finishes from it: the same C within 1e-3 of max |C|, the
     default dynamics protocol's bound (tests/unit/dem/test_loading.py)."""
-    real = static_solver.StaticSolver.solve
+    real = static_solver.StaticSolver.solve_many
 
-    def short(self, strain):
-        sol = real(self, strain)
-        return replace(sol, w=0.9 * sol.w)
+    def short(self, strains):
+        return [replace(sol, w=0.9 * sol.w) for sol in real(self, strains)]
 
-    monkeypatch.setattr(static_solver.StaticSolver, "solve", short)
+    monkeypatch.setattr(static_solver.StaticSolver, "solve_many", short)
     finished = effective_tensor(pack, coeffs, cases=("exx", "gxy"))
     force_tol = LoadProtocol().force_tol
     for r in finished.runs:
@@ -210,36 +209,16 @@ def test_run_folder_of_a_static_run_reproduces_its_stress_with_lmp(tmp_path, pac
 
 # -- MPI: the fetch of w for LAMMPS's local atoms ----------------------------------------------------
 
-# Until the distributed StaticSolver lands, every rank builds the solver on the whole packing and
-# keeps its block's rows of w: the static path then runs as it will with the real one (its block's
-# rows, fetched for LAMMPS's local atoms by atom ID - 1). A test stand-in, not product code.
-WHOLE_SLICED = """
+# The distributed StaticSolver (toolkit.dem.twolevel's PCG) solves each rank's block; its rows are
+# fetched for LAMMPS's local atoms by atom ID - 1 (another partition than the blocks).
+TWO_RANKS = """
 import json, sys
-from dataclasses import replace
 from mpi4py import MPI
 from toolkit.calibration.coefficients import load_coefficients
-from toolkit.dem import solver as static_solver
 from toolkit.dem.tensor import effective_tensor
 from toolkit.packing.store import load_packing
 
-WHOLE = load_packing(sys.argv[1])
-RealSolver = static_solver.StaticSolver
-
-
-class WholeSliced:
-    def __init__(self, packing, coefficients, *, comm=None, rtol=static_solver.RTOL):
-        self._solver = RealSolver(WHOLE, coefficients)
-        first = packing.part.offset if packing.part is not None else 0
-        self._rows = slice(first, first + packing.rows)
-        self.seconds = self._solver.seconds
-
-    def solve(self, strain):
-        sol = self._solver.solve(strain)
-        return replace(sol, w=sol.w[self._rows])
-
-
-static_solver.StaticSolver = WholeSliced
-t = effective_tensor(WHOLE, load_coefficients(sys.argv[2]))
+t = effective_tensor(load_packing(sys.argv[1]), load_coefficients(sys.argv[2]))
 if MPI.COMM_WORLD.Get_rank() == 0:
     out = {"C": t.C.tolist(), "solver": t.solver, "ranks": t.meta["ranks"], "static": t.meta["static"]}
     print(json.dumps(out))
@@ -248,11 +227,11 @@ if MPI.COMM_WORLD.Get_rank() == 0:
 
 @pytest.mark.lammps
 @pytest.mark.mpi
-@pytest.mark.whole_packing_solver
 def test_two_ranks_fetch_the_solved_state_for_lammps_local_atoms(tmp_path, pack, coeffs, static):
     """Under mpirun -np 2 the solved rows reach LAMMPS's local atoms (another partition than the
-    blocks): the same C as serial within 2e-4 of max |C| (the issue's bound; the states are equal,
-    only the stress sums' order differs) and LAMMPS's residual below force_tol / 20 as serially.
+    blocks): the same C as serial within 2e-4 of max |C| (the issue's bound; the distributed PCG
+    stops at a relative residual of 1e-10, so the states agree to ~1e-9) and LAMMPS's residual
+    below force_tol / 20 as serially.
     A wrong row for an atom would leave that disk off equilibrium by a whole fluctuation: residual
     ~0.1-1, C off by per cents."""
     from conftest import run_mpi_script
@@ -260,7 +239,7 @@ def test_two_ranks_fetch_the_solved_state_for_lammps_local_atoms(tmp_path, pack,
     save_packing(tmp_path / "p.h5", pack)
     k = next(iter(coeffs.phases.values()))
     (tmp_path / "c.toml").write_text(f"[coefficients.solid]\nKr = {k.Kr!r}\nKs = {k.Ks!r}\nKb = {k.Kb!r}\n")
-    proc = run_mpi_script(WHOLE_SLICED, tmp_path, args=("p.h5", "c.toml"))
+    proc = run_mpi_script(TWO_RANKS, tmp_path, args=("p.h5", "c.toml"))
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["ranks"] == 2 and result["solver"] == "static"
     assert rel(result["C"], static.C) < 2e-4, rel(result["C"], static.C)
