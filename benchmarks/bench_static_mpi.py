@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             out["preconditioner"] = {
                 "options": vars(options),
                 "blocks_per_rank": len(pre.blocks.parts),
-                "lu_fill": int(reduce.total(pre.blocks.fill, comm)),
+                "lu_fill": None if pre.blocks.fill is None else int(reduce.total(pre.blocks.fill, comm)),
                 "coarse_nodes": pre.coarse.nx * pre.coarse.ny if pre.coarse else 0,
                 "seconds": {k: round(v, 3) for k, v in pre.seconds.items()},
             }

@@ -73,6 +73,7 @@ class BondEnds:
 
     def __init__(self, packing: Packing, comm):
         self.packing, self.comm = packing, exchange_comm(packing, comm)
+        self._halo = None
         b = packing.bonds
         offset = packing.part.offset if packing.part is not None else 0
         self.rows = packing.rows
@@ -88,12 +89,19 @@ class BondEnds:
             self.slot[own] = self.j[own] - offset
             self.slot[~own] = self.rows + inverse.ravel()
 
+    @property
+    def halo(self) -> blocks.Halo:
+        """The fixed exchange pattern of the ghosts (built at first use: collective)."""
+        if self._halo is None:
+            self._halo = blocks.Halo(self.comm, self.packing.part.offsets, self.ghosts)
+        return self._halo
+
     def extend(self, values: np.ndarray) -> np.ndarray:
         """``values`` (own rows, any trailing shape) followed by their values at the ghosts."""
         values = np.asarray(values)
         if self.comm is None:
             return values
-        return np.concatenate([values, blocks.fetch(self.comm, self.packing, values, self.ghosts)])
+        return np.concatenate([values, self.halo.fetch(values)])
 
     def at_j(self, values: np.ndarray) -> np.ndarray:
         """Per-disk ``values`` (own rows) at the second end of every bond."""
@@ -105,9 +113,7 @@ class BondEnds:
         first = np.bincount(self.i, at_i, rows) if len(self.i) else np.zeros(rows)
         second = np.bincount(self.slot, at_j, rows + len(self.ghosts)) if len(self.i) else np.zeros(rows)
         if self.comm is not None:
-            second = second[:rows] + blocks.scatter_add(
-                self.comm, self.packing, self.ghosts, second[rows:], rows
-            )
+            second = second[:rows] + self.halo.add_back(second[rows:], rows)
         return first + second[:rows]
 
     def dof_offsets(self) -> tuple[int, ...]:

@@ -82,10 +82,11 @@ import numpy as np
 
 from toolkit.calibration.coefficients import Coefficients
 from toolkit.dem.dynamics import bond_k, packing_types
+from toolkit.dem.factor import cholesky
 from toolkit.dem.network import BondEnds, block_matrix, bond_stiffness_matrices, ends_vectors
 from toolkit.dem.stress import CASES
 from toolkit.errors import InputError, ToolkitError
-from toolkit.mpi import blocks, reduce
+from toolkit.mpi import reduce
 
 __all__ = [
     "DistributedNotImplemented",
@@ -187,12 +188,7 @@ class StaticOperator:
         rows = self.rows
         if self.ends is None:
             return values[:rows]
-        width = int(np.prod(values.shape[1:], dtype=np.int64))
-        e = self.ends
-        offsets = tuple(width * o for o in e.packing.part.offsets)
-        index = (width * e.ghosts[:, None] + np.arange(width)).ravel()
-        back = blocks.scatter_add(e.comm, offsets, index, values[rows:].ravel(), rows * width)
-        return values[:rows] + back.reshape(values[:rows].shape)
+        return values[:rows] + self.ends.halo.add_back(values[rows:], rows)
 
     def dofs(self) -> np.ndarray:
         """(M, 6) DOF indices of every bond's block (own-then-ghost slots for a distributed block)."""
@@ -302,18 +298,19 @@ def stress(op: StaticOperator, w: np.ndarray, strain) -> np.ndarray:
 
 
 def factorise(op: StaticOperator, *, pin: int = 0):
-    """One sparse factorisation of K with the two rigid translations removed: (lu, kept DOFs).
+    """One sparse factorisation of K with the two rigid translations removed: (factor, kept DOFs).
 
-    The translations are removed by fixing ux, uy of disk ``pin``; the reduced matrix is then
-    positive definite on a connected packing with Kb > 0. ``lu.solve(f[keep])`` gives w[keep].
+    The translations are removed by fixing ux, uy of disk ``pin`` (and its rotation when no bond has
+    a shear stiffness: the rotations are then held by bending alone, which a uniform spin of every
+    disk does not load, a third null mode); the reduced matrix is then
+    positive definite on a connected packing with Kb > 0. ``factor.solve(f[keep])`` gives w[keep];
+    :class:`~toolkit.dem.factor.SingularOperator` when it is not (a floppy network).
 
     Raises
     ------
     DistributedNotImplemented
         For a distributed block (solve it with :class:`toolkit.dem.solver.StaticSolver`).
     """
-    import scipy.sparse.linalg as spla
-
     if op.ends is not None:
         raise DistributedNotImplemented(
             "static operator: a direct factorisation needs the whole packing; a distributed block "
@@ -321,15 +318,11 @@ def factorise(op: StaticOperator, *, pin: int = 0):
         )
     keep = np.ones(op.size, bool)
     keep[[3 * pin, 3 * pin + 1]] = False
-    # symmetric mode (minimum degree on A^T + A, diagonal pivots): the matrix is SPD. Measured on
-    # the 16,000-disk oil-shale packing: 0.95 s and 4.8e6 nonzeros in L + U; COLAMD 4.6 s, 1.9e7
-    lu = spla.splu(
-        op.K.tocsc()[keep][:, keep],
-        permc_spec="MMD_AT_PLUS_A",
-        diag_pivot_thresh=0.0,
-        options={"SymmetricMode": True},
-    )
-    return lu, keep
+    if not np.any(op.k[:, 1] > 0):  # no shear stiffness: a uniform spin of every disk costs nothing
+        keep[3 * pin + 2] = False
+    # Cholesky (toolkit.dem.factor: CHOLMOD). Measured on the 16,000-disk oil-shale packing: 0.62 s
+    # and 0.012 s for three solves; SuperLU in symmetric mode 0.96 s / 0.052 s; COLAMD LU 4.6 s
+    return cholesky(op.K.tocsc()[keep][:, keep]), keep
 
 
 def solve(op: StaticOperator, strains, *, pin: int = 0) -> list[np.ndarray]:

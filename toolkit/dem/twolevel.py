@@ -50,8 +50,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from toolkit.dem.coarse import bilinear_weights
+from toolkit.dem.factor import cholesky
 from toolkit.errors import ConvergenceError, InputError
 from toolkit.mpi import reduce
+from toolkit.mpi.ranks import together
 
 __all__ = ["Options", "BlockJacobi", "CoarseSpace", "TwoLevel", "PCGResult", "pcg", "splu_symmetric"]
 
@@ -188,16 +190,24 @@ class BlockJacobi:
         own = _own_block(op)
         whole = not op.distributed and parts == 1  # the singular K itself: pin as factorise does
         self._dofs, self._lu = [], []
+        with together(op.comm):  # a singular block (a floppy part) on one rank is raised on every rank
+            self._factorise(own, xy, options, whole, op.k[:, 1] > 0)
+        # nonzeros of the factors where the library tells them (splu); None for CHOLMOD
+        fills = [lu.L.nnz + lu.U.nnz for lu in self._lu if hasattr(lu, "L")]
+        self.fill = int(sum(fills)) if fills else None
+
+    def _factorise(self, own, xy: np.ndarray, options: Options, whole: bool, own_ks: np.ndarray) -> None:
         for part in self.parts:
             dofs = _dofs(part)
             if options.ordering == "nd":
                 dofs = dofs[_nd_permutation(own[dofs][:, dofs], np.asarray(xy, float)[part])]
-            if whole:  # pin ux, uy of the first disk as factorise does
-                dofs = dofs[~np.isin(dofs, dofs[np.argsort(dofs)[:2]])]
+            if whole:  # pin ux, uy of the first disk as factorise does (and its spin without Ks)
+                pinned = 2 if np.any(own_ks) else 3
+                dofs = dofs[~np.isin(dofs, dofs[np.argsort(dofs)[:pinned]])]
             self._dofs.append(dofs)
-            spec = "NATURAL" if options.ordering == "nd" else "MMD_AT_PLUS_A"
-            self._lu.append(splu_symmetric(own[dofs][:, dofs], spec))
-        self.fill = int(sum(lu.L.nnz + lu.U.nnz for lu in self._lu))
+            block = own[dofs][:, dofs]
+            # CHOLMOD (toolkit.dem.factor) reorders itself; a nested-dissection order is kept by splu
+            self._lu.append(splu_symmetric(block, "NATURAL") if options.ordering == "nd" else cholesky(block))
 
     def apply(self, r: np.ndarray) -> np.ndarray:
         """B r for ``r`` (3 rows, k): no communication."""
@@ -266,7 +276,7 @@ class CoarseSpace:
         P = self._prolongation(_ghost_positions(op, xy), packing.box, options.rotation)
         local = (P.T @ sp.csr_matrix(op.K @ P)).tocoo()  # this rank's bonds: sum_b P_b^T K_b P_b
         self.matrix, self.reach = self._total(local, nodes)
-        self._lu = splu_symmetric(self.matrix[2:, 2:])
+        self._lu = cholesky(self.matrix[2:, 2:])
         self.P = P[: op.size].tocsr()
         self.PT = self.P.T.tocsr()
 

@@ -37,6 +37,7 @@ __all__ = [
     "route",
     "fetch",
     "scatter_add",
+    "Halo",
     "global_rows",
     "subset",
     "degrees",
@@ -189,6 +190,75 @@ def scatter_add(comm, packing_or_offsets, index: np.ndarray, weights: np.ndarray
     got_index, got_weight = route(comm, owner_of(uniq, offsets), uniq, summed)
     local = got_index - offsets[reduce.rank(comm)]
     return np.bincount(local, got_weight, minlength=rows)[:rows] if len(local) else np.zeros(rows)
+
+
+class Halo:
+    """A fixed exchange pattern: this rank's ghost rows and the rows other ranks ask of it.
+
+    :func:`fetch` and :func:`scatter_add` work out who holds what on every call (``np.unique``, a
+    pickled ``alltoall`` of the requests, another of the answers). An iteration that exchanges
+    the same ghosts hundreds of times (the static solver's products with K) builds a ``Halo``
+    once (one ``alltoall`` of the ghost lists) and then moves float64 values with one
+    ``Alltoallv`` of numpy buffers per exchange: measured 9 ms -> 0.3 ms per exchange at 16,000
+    disks on 2 ranks. Only the rows that cross move, as in the other exchanges. Collective.
+
+    Parameters
+    ----------
+    comm : mpi4py communicator
+    offsets : tuple of int
+        The blocks' row offsets (``packing.part.offsets``).
+    ghosts : (G,) ndarray of int
+        Sorted distinct global rows this rank needs from others (none of its own).
+    """
+
+    def __init__(self, comm, offsets, ghosts):
+        self.comm, self.offsets = comm, tuple(offsets)
+        self.ghosts = np.asarray(ghosts, np.int64)
+        ranks, rank = reduce.size(comm), reduce.rank(comm)
+        if len(self.ghosts) > 1 and np.any(np.diff(self.ghosts) <= 0):
+            raise ValueError("Halo: ghosts must be sorted and distinct")
+        dest = owner_of(self.ghosts, self.offsets)  # non-decreasing: ghosts are sorted
+        self.recv_counts = np.bincount(dest, minlength=ranks).astype(np.int64)
+        asked = comm.alltoall([self.ghosts[dest == k] for k in range(ranks)])
+        self.send_counts = np.array([len(a) for a in asked], np.int64)
+        self.send_rows = np.concatenate(asked).astype(np.int64) - self.offsets[rank]
+
+    def fetch(self, values: np.ndarray) -> np.ndarray:
+        """``values`` (this rank's rows, any trailing shape) at the ghosts, in ghost order."""
+        values = np.asarray(values)
+        if values.dtype != np.float64:
+            return fetch(self.comm, self.offsets, values, self.ghosts)
+        tail = values.shape[1:]
+        width = int(np.prod(tail, dtype=np.int64))
+        send = np.ascontiguousarray(values[self.send_rows]).reshape(-1)
+        recv = np.empty(len(self.ghosts) * width)
+        self._exchange(send, self.send_counts * width, recv, self.recv_counts * width)
+        return recv.reshape((len(self.ghosts),) + tail)
+
+    def add_back(self, values: np.ndarray, rows: int) -> np.ndarray:
+        """Per own row (``rows``, trailing shape), the sums of every rank's ghost ``values`` for it.
+
+        ``values`` is (G, ...) in ghost order: the inverse of :meth:`fetch`.
+        """
+        values = np.ascontiguousarray(values, float)
+        tail = values.shape[1:]
+        width = int(np.prod(tail, dtype=np.int64))
+        recv = np.empty(len(self.send_rows) * width)
+        self._exchange(values.reshape(-1), self.recv_counts * width, recv, self.send_counts * width)
+        index = (self.send_rows[:, None] * width + np.arange(width)).ravel()
+        out = np.bincount(index, recv, minlength=rows * width) if len(index) else np.zeros(rows * width)
+        return out.reshape((rows,) + tail)
+
+    def _exchange(self, send: np.ndarray, send_counts, recv: np.ndarray, recv_counts) -> None:
+        from mpi4py import MPI
+
+        def displacements(counts):
+            return np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+
+        self.comm.Alltoallv(
+            [send, (send_counts, displacements(send_counts)), MPI.DOUBLE],
+            [recv, (recv_counts, displacements(recv_counts)), MPI.DOUBLE],
+        )
 
 
 def degrees(packing, comm) -> np.ndarray:
