@@ -1,11 +1,13 @@
 """The sparse Cholesky factorisation of the static solves: K = L L^T (CHOLMOD, through cholespy).
 
-Every direct solve of the bonded network's stiffness goes through :func:`cholesky`: the serial
-solver's whole K (translations pinned, :func:`toolkit.dem.operator.factorise`), the two-level
-preconditioner's block-Jacobi blocks and its coarse matrix (:mod:`toolkit.dem.twolevel`). The
-matrices are symmetric positive definite, so a Cholesky factor is the right tool: half the
-storage of an LU and supernodal triangular solves. Its own module because the choice of library,
-its error on a singular matrix and its cost figures are one thing the solvers share.
+The two-level preconditioner's block-Jacobi blocks and its coarse matrix (:mod:`toolkit.dem.twolevel`)
+are factorised with :func:`cholesky`: they are symmetric positive definite and solved once per
+PCG iteration, so the triangular solves are what counts, and CHOLMOD's supernodal ones are ~3-4 x
+faster than SuperLU's. The serial direct solve (:func:`toolkit.dem.operator.factorise`) keeps
+SuperLU: it is factorisation-bound and SuperLU releases the GIL (the calibration factorises two
+points at once in threads; CHOLMOD holds the GIL). Its own module because the library, its error
+on a singular matrix (:class:`SingularOperator`, also raised by ``factorise``) and its measured
+cost are one thing the solvers share.
 
 Why CHOLMOD (cholespy), measured on the 16,000-disk oil-shale packing (48k DOFs), quiet machine:
 

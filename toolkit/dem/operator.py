@@ -82,7 +82,7 @@ import numpy as np
 
 from toolkit.calibration.coefficients import Coefficients
 from toolkit.dem.dynamics import bond_k, packing_types
-from toolkit.dem.factor import cholesky
+from toolkit.dem.factor import SingularOperator
 from toolkit.dem.network import BondEnds, block_matrix, bond_stiffness_matrices, ends_vectors
 from toolkit.dem.stress import CASES
 from toolkit.errors import InputError, ToolkitError
@@ -320,9 +320,23 @@ def factorise(op: StaticOperator, *, pin: int = 0):
     keep[[3 * pin, 3 * pin + 1]] = False
     if not np.any(op.k[:, 1] > 0):  # no shear stiffness: a uniform spin of every disk costs nothing
         keep[3 * pin + 2] = False
-    # Cholesky (toolkit.dem.factor: CHOLMOD). Measured on the 16,000-disk oil-shale packing: 0.62 s
-    # and 0.012 s for three solves; SuperLU in symmetric mode 0.96 s / 0.052 s; COLAMD LU 4.6 s
-    return cholesky(op.K.tocsc()[keep][:, keep]), keep
+    # SuperLU in symmetric mode (minimum degree on A^T + A, diagonal pivots: K is SPD), not the
+    # PCG blocks' CHOLMOD (toolkit.dem.factor): a direct solve is factorisation-bound and splu
+    # releases the GIL, so the calibration factorises two points at once in threads (1.74 s for two
+    # against 2.87 s one after the other; CHOLMOD holds the GIL: 2.40 s either way). Measured on the
+    # 16,000-disk oil-shale packing: splu 0.96 s, CHOLMOD 0.62 s, COLAMD LU 4.6 s.
+    import scipy.sparse.linalg as spla
+
+    try:
+        lu = spla.splu(
+            op.K.tocsc()[keep][:, keep],
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+    except RuntimeError as exc:  # "Factor is exactly singular"
+        raise SingularOperator(f"singular stiffness matrix ({exc})") from None
+    return lu, keep
 
 
 def solve(op: StaticOperator, strains, *, pin: int = 0) -> list[np.ndarray]:
