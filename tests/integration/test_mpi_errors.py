@@ -107,14 +107,17 @@ elif mode in ("input", "bug"):  # between collectives, outside any agreement: on
         return settings(*args, **kwargs)
     toolkit.dem.dynamics.system_settings = system_settings
 elif mode == "lammps":  # a LAMMPS Error::one on the last rank only (it holds atom N)
-    relax = toolkit.dem.relax.relax_case
-    def relax_case(engine, *args, **kwargs):
-        n = engine.lmp.get_natoms()
-        engine.commands([f"variable bad atom 1.0/(id-{n})", "compute bad all reduce sum v_bad",
-                         "thermo_style custom step c_bad"], where="inject")
-        engine.command("run 0", where="relax_start.lmp:3")
-        return relax(engine, *args, **kwargs)
-    toolkit.dem.relax.relax_case = relax_case
+    import toolkit.dem.static_load
+    def injected(run):  # before a load case, static (the default) or dynamics
+        def wrapped(engine, *args, **kwargs):
+            n = engine.lmp.get_natoms()
+            engine.commands([f"variable bad atom 1.0/(id-{n})", "compute bad all reduce sum v_bad",
+                             "thermo_style custom step c_bad"], where="inject")
+            engine.command("run 0", where="relax_start.lmp:3")
+            return run(engine, *args, **kwargs)
+        return wrapped
+    toolkit.dem.relax.relax_case = injected(toolkit.dem.relax.relax_case)
+    toolkit.dem.static_load.verify_case = injected(toolkit.dem.static_load.verify_case)
 sys.exit(cli.main(sys.argv[2:]))
 """
 

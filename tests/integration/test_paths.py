@@ -263,6 +263,7 @@ def test_run_in_hostile_folders_and_the_printed_commands_split_back_to_the_paths
 ):
     """``run --out`` a hostile folder succeeds; the commands it prints give back the exact paths."""
     import toolkit.dem.relax as relax
+    import toolkit.dem.static_load as static_load
 
     case_file, _ = packed
     run_dir = tmp_path / HOSTILE[1] / HOSTILE[2]
@@ -283,6 +284,7 @@ def test_run_in_hostile_folders_and_the_printed_commands_split_back_to_the_paths
         raise KeyboardInterrupt
 
     monkeypatch.setattr(relax, "relax_case", interrupt)
+    monkeypatch.setattr(static_load, "verify_case", interrupt)  # the static path's load case (default)
     again_dir = tmp_path / HOSTILE[3] / HOSTILE[2]
     code, _, err = cli("run", case_file, "--out", again_dir)
     assert code == 130

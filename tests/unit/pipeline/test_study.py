@@ -102,7 +102,9 @@ def test_files_exist_and_hold_the_whole_grid(study, data):
         t = r["time"]
         assert set(t) == {"image", "packing", "calibration", "loading", "pscm", "total"}
         assert t["total"] >= t["packing"] + t["calibration"] + t["loading"] and r["time_cold"] >= t["total"]
-        assert min(r["steps"].values()) > 0
+        # the static solver (default) solved every load case; LAMMPS accepted each state as solved,
+        # so no damped dynamics ran (a refused state would show its steps here)
+        assert set(r["steps"]) == {"exx", "eyy", "gxy"} and max(r["steps"].values()) == 0
     # every run calibrates on its own packing (issue 17): nothing of it is cached
     assert [r["calibration_cached"] for r in data["runs"]] == [False, False, False, False]
 
