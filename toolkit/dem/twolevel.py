@@ -228,7 +228,10 @@ def _own_block(op):
     np.add.at(at_ghost, op.j[ghost], op.blocks[ghost, 3:, 3:])
     at_ghost[: op.rows] = 0.0
     received = op.fold_slots(at_ghost)  # (rows, 3, 3): the other ranks' bonds' second-end blocks
-    extra = sp.block_diag(list(received), format="csr") if op.rows else sp.csr_matrix((0, 0))
+    # block diagonal as BSR from the (rows, 3, 3) array (scipy's block_diag of a list of 3 x 3
+    # matrices took 0.16 s at 8k rows, a quarter of the preconditioner's set-up)
+    rows = np.arange(op.rows + 1)
+    extra = sp.bsr_matrix((received, rows[:-1], rows), shape=(op.size, op.size)).tocsr()
     return K[: op.size, : op.size] + extra
 
 
