@@ -116,8 +116,13 @@ def main(argv: list[str] | None = None) -> int:
     memory["tagging"] = peak_mib(comm)
 
     t0 = time.perf_counter()
-    cal = calibrate_case(case, particles=16000, r_mean=tagged.mean_radius, comm=comm)
-    seconds["calibration (cached table)"] = time.perf_counter() - t0
+    # calibrated on a 100 x 100 lattice of the same spacing (a lattice deforms affinely: its response
+    # per Kr does not depend on its size, and Kb = kb Kr r^2 needs this lattice's radius); phases
+    # whose Poisson ratio a lattice cannot reach are clamped with a warning (a cost benchmark)
+    from toolkit.packing.lattice import triangular_lattice
+
+    cal = calibrate_case(case, packing=triangular_lattice(100, 100, spacing), comm=comm)
+    seconds["calibration (100 x 100 lattice)"] = time.perf_counter() - t0
 
     if args.full:
         return full_loading(tagged, cal.coefficients(), case, comm, seconds, memory, report, args)
