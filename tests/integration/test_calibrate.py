@@ -14,33 +14,14 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import make_fig2_case
+from conftest import FIG2_CASE, make_fig2_case
 
 from toolkit import elastic
 
 pytestmark = pytest.mark.lammps
 
-CASE = """\
-name = "calibrate"
-
-[sample]
-size = [0.004, 0.004]
-
-[image]
-path = "fig2.txt"
-
-[packing]
-particles = 600
-seed = 3
-
-[phases.matrix]
-mineral = "illite"
-value = 0
-
-[phases.grain]
-mineral = "dolomite"
-value = 1
-"""
+# the Fig. 2 case with dolomite grains (conftest.FIG2_CASE has quartz)
+CASE = FIG2_CASE.replace('mineral = "quartz"', 'mineral = "dolomite"')
 
 
 def test_calibrate_particles_and_packing_agree_and_realize_the_targets(cli, tmp_path, monkeypatch):

@@ -47,55 +47,7 @@ from toolkit.dem.solver import StaticSolver
 from toolkit.mpi import blocks
 from toolkit.packing.store import load_packing
 
-largest = {"size": 0, "what": ""}
-
-def note(what, obj):
-    sizes = []
-    def walk(o, depth=0):
-        if depth > 6:
-            return
-        if isinstance(o, np.ndarray):
-            sizes.append(o.shape[0] if o.ndim else 1)
-        elif isinstance(o, (list, tuple)):
-            if len(o) > 64 and all(isinstance(v, (int, float)) for v in o[:64]):
-                sizes.append(len(o))
-            for v in o[:64]:
-                walk(v, depth + 1)
-        elif isinstance(o, dict):
-            for v in list(o.values())[:256]:
-                walk(v, depth + 1)
-    walk(obj)
-    if sizes and max(sizes) > largest["size"]:
-        largest.update(size=int(max(sizes)), what=what)
-
-class Recording(MPI.Intracomm):
-    def bcast(self, obj, root=0):
-        note("bcast", obj)
-        return super().bcast(obj, root)
-    def allgather(self, obj):
-        note("allgather", obj)
-        return super().allgather(obj)
-    def gather(self, obj, root=0):
-        note("gather", obj)
-        return super().gather(obj, root)
-    def scatter(self, obj, root=0):
-        note("scatter", obj)
-        return super().scatter(obj, root)
-    def allreduce(self, obj, op=MPI.SUM):
-        note("allreduce", obj)
-        return super().allreduce(obj, op)
-    def Allreduce(self, a, b, op=MPI.SUM):
-        note("Allreduce", a)
-        return super().Allreduce(a, b, op)
-    def Bcast(self, buf, root=0):
-        note("Bcast", buf)
-        return super().Bcast(buf, root)
-    def Allgather(self, a, b):
-        note("Allgather", a)
-        return super().Allgather(a, b)
-    def Gather(self, a, b, root=0):
-        note("Gather", a)
-        return super().Gather(a, b, root)
+from collective_recorder import Recording, largest  # tests/collective_recorder.py
 
 world = MPI.COMM_WORLD
 with open("coefficients.pickle", "rb") as fh:

@@ -124,7 +124,7 @@ def measure_point(packing, ks: float, kr: float, kb: float, *, comm=None) -> Res
     Collective over ``comm`` for a distributed packing (the solver's distributed path; the
     derivative's bond sums are reduced here).
     """
-    from toolkit.dem.network import BondEnds, bond_stiffness_matrices, ends_vectors
+    from toolkit.dem.network import bond_stiffness_matrices
     from toolkit.dem.solver import StaticSolver, unit_strain
     from toolkit.dem.stress import CASES
 
@@ -136,7 +136,7 @@ def measure_point(packing, ks: float, kr: float, kb: float, *, comm=None) -> Res
     solver = StaticSolver(packing, coefficients, comm=comm, rtol=CALIBRATION_RTOL)
     sols = solver.solve_many([unit_strain(case) for case in CASES])  # the three cases iterate together
     C = np.column_stack([s.stress for s in sols])
-    d, _ = ends_vectors(packing, BondEnds(packing, comm))
+    d = solver.op.d  # the bond vectors K was assembled from (own bonds, in bond_motion's order)
     unit_ks = np.zeros((len(d), 3))
     unit_ks[:, 1] = 1.0
     G = bond_stiffness_matrices(d, unit_ks)  # Ks part of each bond block per unit Ks

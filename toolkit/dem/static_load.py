@@ -54,7 +54,7 @@ from toolkit.dem.dynamics import bond_k, packing_types
 from toolkit.dem.network import BondEnds, ends_vectors
 from toolkit.dem.operator import DistributedNotImplemented
 from toolkit.dem.protocol import LoadProtocol
-from toolkit.dem.stress import CASES, LoadRun
+from toolkit.dem.stress import LoadRun
 from toolkit.mpi import blocks, reduce
 from toolkit.packing.model import Packing
 
@@ -143,7 +143,8 @@ def solve_states(
     first = {}
     for case, e in todo:
         first.setdefault(case, e)
-    solved = dict(zip(first, solver.solve_many([_unit(c, e) for c, e in first.items()]), strict=True))
+    strains = [static_solver.unit_strain(c, e) for c, e in first.items()]
+    solved = dict(zip(first, solver.solve_many(strains), strict=True))
     solutions = {(case, e): _scaled(solved[case], e / first[case]) for case, e in todo}
     finite = reduce.minimum(float(all(np.isfinite(s.w).all() for s in solutions.values())), comm)
     if not finite:
@@ -161,12 +162,6 @@ def _scaled(sol, factor: float):
         w=factor * sol.w,
         stress=factor * sol.stress,
     )
-
-
-def _unit(case: str, e: float) -> np.ndarray:
-    strain = np.zeros(3)
-    strain[CASES.index(case)] = e
-    return strain
 
 
 def verify_case(
