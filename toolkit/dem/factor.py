@@ -3,11 +3,13 @@
 The two-level preconditioner's block-Jacobi blocks and its coarse matrix (:mod:`toolkit.dem.twolevel`)
 are factorised with :func:`cholesky`: they are symmetric positive definite and solved once per
 PCG iteration, so the triangular solves are what counts, and CHOLMOD's supernodal ones are ~3-4 x
-faster than SuperLU's. The serial direct solve (:func:`toolkit.dem.operator.factorise`) keeps
-SuperLU: it is factorisation-bound and SuperLU releases the GIL (the calibration factorises two
-points at once in threads; CHOLMOD holds the GIL). Its own module because the library, its error
+faster than SuperLU's. The serial direct solve (:func:`toolkit.dem.operator.factorise`) uses it
+too (it kept SuperLU while the calibration factorised two points at once in threads, which
+SuperLU allows and CHOLMOD, holding the GIL, does not; the calibration now factorises two anchors
+and preconditions its other points with them). Its own module because the library, its error
 on a singular matrix (:class:`SingularOperator`, also raised by ``factorise``) and its measured
-cost are one thing the solvers share.
+cost are one thing the solvers share. cholespy bundles the reference BLAS, so the supernodal
+factorisation gains less than it could; the triangular solves are what the iterations repeat.
 
 Why CHOLMOD (cholespy), measured on the 16,000-disk oil-shale packing (48k DOFs), quiet machine:
 

@@ -5,7 +5,7 @@ so it is the solution of one sparse linear system per load case, K w = f. This m
 system: :func:`assemble` builds K (scipy sparse, 3 DOF per disk: ux, uy, theta, disk d at rows
 3 d .. 3 d + 2) of a whole periodic packing, :func:`load_vector` the load f of an imposed strain
 (exx, eyy, gxy), :func:`bond_forces` and :func:`stress` what a solved state gives back, and
-:func:`solve` / :func:`static_tensor` a direct serial solve (one ``splu`` for all cases) for the
+:func:`solve` / :func:`static_tensor` a direct serial solve (one Cholesky factorisation for all cases) for the
 tests and the measurements of issue 17. Its own module because it is the one place the linearised
 network meets the macroscopic strain; the damped dynamics (:mod:`toolkit.dem.relax`) does not use it.
 Not wired into the pipeline yet.
@@ -82,7 +82,7 @@ import numpy as np
 
 from toolkit.calibration.coefficients import Coefficients
 from toolkit.dem.dynamics import bond_k, packing_types
-from toolkit.dem.factor import SingularOperator
+from toolkit.dem.factor import cholesky
 from toolkit.dem.network import BondEnds, block_matrix, bond_stiffness_matrices, ends_vectors
 from toolkit.dem.stress import CASES
 from toolkit.errors import InputError, ToolkitError
@@ -320,22 +320,13 @@ def factorise(op: StaticOperator, *, pin: int = 0):
     keep[[3 * pin, 3 * pin + 1]] = False
     if not np.any(op.k[:, 1] > 0):  # no shear stiffness: a uniform spin of every disk costs nothing
         keep[3 * pin + 2] = False
-    # SuperLU in symmetric mode (minimum degree on A^T + A, diagonal pivots: K is SPD), not the
-    # PCG blocks' CHOLMOD (toolkit.dem.factor): a direct solve is factorisation-bound and splu
-    # releases the GIL, so the calibration factorises two points at once in threads (1.74 s for two
-    # against 2.87 s one after the other; CHOLMOD holds the GIL: 2.40 s either way). Measured on the
-    # 16,000-disk oil-shale packing: splu 0.96 s, CHOLMOD 0.62 s, COLAMD LU 4.6 s.
-    import scipy.sparse.linalg as spla
-
-    try:
-        lu = spla.splu(
-            op.K.tocsc()[keep][:, keep],
-            permc_spec="MMD_AT_PLUS_A",
-            diag_pivot_thresh=0.0,
-            options={"SymmetricMode": True},
-        )
-    except RuntimeError as exc:  # "Factor is exactly singular"
-        raise SingularOperator(f"singular stiffness matrix ({exc})") from None
+    # CHOLMOD (toolkit.dem.factor), as the PCG blocks: K is SPD on the kept DOFs. Measured on the
+    # 16,000-disk oil-shale packing, quiet machine: factorisation 0.62 s against SuperLU's 0.96 s
+    # (symmetric mode, MMD), solve of 3 cases 0.012 s against 0.052 s. SuperLU released the GIL,
+    # which let the former calibration factorise two points at once in threads; the calibration
+    # now factorises only its two anchors and preconditions every other point with them
+    # (toolkit.calibration.response), so the triangular solves are what counts.
+    lu = cholesky(op.K.tocsc()[keep][:, keep])
     return lu, keep
 
 

@@ -29,8 +29,9 @@ Interface (what callers rely on)
 
 Which method
 ------------
-A whole packing (one rank): one ``splu`` for all strains (:func:`toolkit.dem.operator.factorise`),
-unchanged. A distributed block: :func:`toolkit.dem.twolevel.pcg` with block-Jacobi LUs of each
+A whole packing (one rank): one sparse Cholesky factorisation (CHOLMOD) for all strains
+(:func:`toolkit.dem.operator.factorise`). With ``reuse=`` (the calibration's points), PCG
+preconditioned by the other solver's factorisation instead. A distributed block: :func:`toolkit.dem.twolevel.pcg` with block-Jacobi LUs of each
 rank's block and the Galerkin coarse grid (module notes there); w is returned with zero mean
 translation (the direct solve pins disk 0; the stress does not depend on it).
 
@@ -77,7 +78,7 @@ from toolkit.dem.stress import CASES
 from toolkit.errors import InputError
 from toolkit.mpi import reduce
 
-__all__ = ["Solution", "StaticSolver", "unit_strain"]
+__all__ = ["Factored", "Solution", "StaticSolver", "unit_strain"]
 
 #: relative residual ||K w - f|| / ||f|| an iterative solve stops at (the direct one reaches ~1e-14)
 RTOL = 1e-10
@@ -101,6 +102,27 @@ class Solution:
     iterations: int = 0
 
 
+class Factored:
+    """The preconditioner of a PCG on one rank: another operator's exact factor (``reuse=``).
+
+    ``apply`` solves with the factor of the kept DOFs (the pinned ones get zero: a rigid translation
+    is arbitrary); no deflation, zero (or the given guess) as the first iterate.
+    """
+
+    deflates = False
+
+    def __init__(self, lu, keep: np.ndarray):
+        self._lu, self._keep = lu, keep
+
+    def apply(self, r: np.ndarray) -> np.ndarray:
+        z = np.zeros_like(r)
+        z[self._keep] = self._lu.solve(np.ascontiguousarray(r[self._keep]))
+        return z
+
+    def start(self, f: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+        return np.zeros_like(f) if guess is None else np.array(guess, float).reshape(f.shape)
+
+
 class StaticSolver:
     """K w = f of one bonded periodic packing for any number of strains (module notes).
 
@@ -119,6 +141,13 @@ class StaticSolver:
         ``"pcg"`` (PCG on a whole packing too: for tests and measurements).
     options : toolkit.dem.twolevel.Options, optional
         The PCG's preconditioner (defaults: the measured choice).
+    reuse : StaticSolver, optional
+        A solver of the same packing (same bonds, same rows) with other coefficients whose
+        factorisation preconditions this one instead of a new one: PCG, on one rank with its exact
+        factor (the eigenvalues of K_reuse^-1 K lie between the smallest and the largest ratio of
+        the two operators' coefficients, so CG needs about sqrt of that ratio times log(1/rtol)
+        iterations), on several with its block-Jacobi LUs and a coarse grid of this K. Saves the
+        factorisation when several close operators are solved (the calibration's points).
     """
 
     def __init__(
@@ -130,6 +159,7 @@ class StaticSolver:
         rtol: float = RTOL,
         method: str = "auto",
         options: twolevel.Options | None = None,
+        reuse: StaticSolver | None = None,
     ):
         if method not in ("auto", "direct", "pcg"):
             raise InputError(f"static solver: method={method!r} must be 'auto', 'direct' or 'pcg'")
@@ -140,14 +170,24 @@ class StaticSolver:
             raise operator.DistributedNotImplemented(
                 "static solver: method='direct' needs the whole packing; a distributed block is solved by PCG"
             )
+        if reuse is not None and (reuse.packing.n != packing.n or reuse.packing.n_bonds != packing.n_bonds):
+            raise InputError("static solver: reuse= needs a solver of the same packing")
         self.packing, self.comm, self.rtol = packing, comm, rtol
-        self.iterative = distributed or method == "pcg"
+        self.iterative = distributed or method == "pcg" or reuse is not None
         self.seconds = {"assemble": 0.0, "factorise": 0.0, "solve": 0.0}
         t0 = time.perf_counter()
         self.op = operator.assemble(packing, coefficients, comm if distributed else None)
         self.seconds["assemble"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        if self.iterative:
+        if reuse is not None:
+            base = reuse.precond if reuse.iterative else Factored(reuse._lu, reuse._keep)
+            if isinstance(base, Factored):  # one rank: the other's exact factor
+                self.precond = base
+            else:  # its block LUs, this K's coarse grid
+                self.precond = twolevel.TwoLevel(
+                    self.op, packing, options or base.options, blocks=base.blocks
+                )
+        elif self.iterative:
             self.precond = twolevel.TwoLevel(self.op, packing, options or twolevel.Options())
         else:
             self._lu, self._keep = operator.factorise(self.op)
@@ -162,14 +202,18 @@ class StaticSolver:
         """The fluctuation and stress of one strain (exx, eyy, gxy)."""
         return self.solve_many([strain])[0]
 
-    def solve_many(self, strains) -> list[Solution]:
-        """:meth:`solve` of every strain; the PCG iterates all of them together (shared products)."""
+    def solve_many(self, strains, guess: np.ndarray | None = None) -> list[Solution]:
+        """:meth:`solve` of every strain; the PCG iterates all of them together (shared products).
+
+        ``guess`` (rows * 3, len(strains)), optional: first iterates of the PCG (a direct solve
+        ignores it).
+        """
         t0 = time.perf_counter()
         es = [tuple(float(v) for v in np.asarray(e, float).ravel()) for e in strains]
         f = np.column_stack([operator.load_vector(self.op, e) for e in es])
         if self.iterative:
             # the true residual of f less its mean force (round-off: K w cannot balance it)
-            result = twolevel.pcg(self.op, self.precond, f, self.packing.n, rtol=self.rtol)
+            result = twolevel.pcg(self.op, self.precond, f, self.packing.n, rtol=self.rtol, guess=guess)
             w, iterations, residual = result.w, result.iterations, result.residual
         else:
             w = np.zeros_like(f)

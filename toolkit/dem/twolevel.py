@@ -346,13 +346,15 @@ class CoarseSpace:
 class TwoLevel:
     """M r of the two levels, additive or multiplicative (module notes)."""
 
-    def __init__(self, op, packing, options: Options = Options()):
+    def __init__(self, op, packing, options: Options = Options(), *, blocks: BlockJacobi | None = None):
         import time
 
         self.op, self.options = op, options
         xy = np.column_stack([packing.x, packing.y])
         t0 = time.perf_counter()
-        self.blocks = BlockJacobi(op, xy, options)
+        # ``blocks`` of another operator on the same bonds and rows (other coefficients): any SPD
+        # block inverse preconditions; the coarse level must be this K's (the deflation start)
+        self.blocks = blocks if blocks is not None else BlockJacobi(op, xy, options)
         t1 = time.perf_counter()
         self.coarse = CoarseSpace(op, packing, options) if options.coarse else None
         self.seconds = {"blocks": t1 - t0, "coarse": time.perf_counter() - t1}
@@ -376,9 +378,15 @@ class TwoLevel:
     def deflates(self) -> bool:
         return self.coarse is not None and self.options.combine == "deflation"
 
-    def start(self, f: np.ndarray) -> np.ndarray:
-        """The first iterate: Q f for the deflation variant (so that P^T r = 0), else zero."""
-        return self.coarse.apply(f) if self.deflates else np.zeros_like(f)
+    def start(self, f: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+        """The first iterate: the ``guess`` (default zero), corrected by Q (f - K guess) for the
+        deflation variant (so that P^T r = 0)."""
+        from toolkit.dem.operator import matvec
+
+        w = np.zeros_like(f) if guess is None else np.array(guess, float).reshape(f.shape)
+        if not self.deflates:
+            return w
+        return w + self.coarse.apply(f - matvec(self.op, w) if guess is not None else f)
 
 
 @dataclass(frozen=True)
@@ -413,7 +421,16 @@ def _remove_translation(v: np.ndarray, n: int, comm) -> np.ndarray:
 _RESTARTS = 3
 
 
-def pcg(op, precond: TwoLevel, f: np.ndarray, n: int, *, rtol: float, maxiter: int = 5000) -> PCGResult:
+def pcg(
+    op,
+    precond: TwoLevel,
+    f: np.ndarray,
+    n: int,
+    *,
+    rtol: float,
+    maxiter: int = 5000,
+    guess: np.ndarray | None = None,
+) -> PCGResult:
     """Solve K w = f column by column, all columns sharing each product (collective).
 
     A column stops when its recurrence residual ||r|| <= rtol ||f||; its true residual f - K w is
@@ -430,6 +447,8 @@ def pcg(op, precond: TwoLevel, f: np.ndarray, n: int, *, rtol: float, maxiter: i
         Disks of the whole packing (for the translations' mean).
     rtol : float
         Relative residual to stop at.
+    guess : (3 rows, k) ndarray, optional
+        A first iterate (e.g. a neighbouring solve's); the stopping test stays relative to ||f||.
 
     Raises
     ------
@@ -442,8 +461,9 @@ def pcg(op, precond: TwoLevel, f: np.ndarray, n: int, *, rtol: float, maxiter: i
     f = _remove_translation(np.asarray(f, float).reshape(op.size, -1), n, comm)
     fnorm = np.sqrt(np.asarray(reduce.ordered_total(_dots(f, f), comm), float))
     goal = rtol * fnorm
-    w = precond.start(f)
-    r = f - matvec(op, w) if precond.deflates else f.copy()  # the same decision on every rank
+    w = precond.start(f, guess)
+    # the same decision on every rank
+    r = f - matvec(op, w) if (precond.deflates or guess is not None) else f.copy()
     rnorm = np.sqrt(np.asarray(reduce.ordered_total(_dots(r, r), comm), float))
     iterations = np.zeros(f.shape[1], np.int64)
     active = np.flatnonzero(rnorm > goal)

@@ -8,6 +8,7 @@ import pytest
 from toolkit.calibration.coefficients import Coefficients
 from toolkit.dem.operator import static_tensor
 from toolkit.dem.solver import StaticSolver, unit_strain
+from toolkit.errors import InputError
 from toolkit.packing.lattice import lattice_stiffness, triangular_lattice
 
 KR = 1e7
@@ -166,3 +167,39 @@ def test_bad_solver_and_preconditioner_options_are_refused():
         twolevel.Options(combine="both")
     with pytest.raises(InputError, match="split"):
         twolevel.Options(split="metis")
+
+
+@pytest.mark.parametrize("method", ["direct", "pcg"])
+def test_a_solver_preconditioned_by_another_operator_gives_the_direct_solution(method):
+    """``reuse=``: the factorisation of the same network with every Ks halved (and Kb doubled)
+    preconditions it. The eigenvalues of K0^-1 K lie in [1/2, 2] (bond by bond the coefficients
+    differ by at most 2x), so CG's error falls at least as ((sqrt(4) - 1) / (sqrt(4) + 1))^m = 3^-m:
+    rtol 1e-10 within 2 ln(1e10 sqrt(4)) / ln 3 ~ 43 iterations (one rank, exact factor) or the
+    two-level preconditioner's own count times ~sqrt(4). C to 1e-8 of the direct solve (as the
+    block-split test above). A good first iterate (the direct solution itself) needs no iteration."""
+    from toolkit.calibration.coefficients import BondStiffness
+    from toolkit.dem import twolevel
+
+    p, co = _holey_two_phase()
+    other = Coefficients({n: BondStiffness(b.Kr, 0.5 * b.Ks, 2.0 * b.Kb) for n, b in co.phases.items()})
+    options = twolevel.Options(max_rows=120) if method == "pcg" else None
+    anchor = StaticSolver(p, other, method=method, options=options)
+    solver = StaticSolver(p, co, reuse=anchor)
+    assert solver.iterative
+    direct = StaticSolver(p, co)
+    C_direct = direct.tensor()
+    sols = solver.solve_many(np.eye(3))
+    C = np.column_stack([s.stress for s in sols])
+    assert np.abs(C - C_direct).max() <= 1e-8 * np.abs(C_direct).max()
+    plain = StaticSolver(p, co, method="pcg", options=options).solve_many(np.eye(3)) if options else None
+    for c, s in enumerate(sols):
+        assert s.residual < 1e-10 and s.iterations > 1
+        if plain is None:  # the exact factor of the other operator: the bound above
+            assert s.iterations <= 45
+        else:  # the block LUs of the other operator: at most ~sqrt(4) x the count
+            assert s.iterations <= 2 * plain[c].iterations + 2
+    guess = np.column_stack([direct.solve(e).w.reshape(-1) for e in np.eye(3)])
+    again = solver.solve_many(np.eye(3), guess=guess)
+    assert all(s.iterations == 0 and s.residual < 1e-10 for s in again)
+    with pytest.raises(InputError, match="same packing"):
+        StaticSolver(triangular_lattice(6, 6), Coefficients.single(KR, KR, KR * 1e-8), reuse=anchor)
