@@ -98,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     out["calibration"] = {
         "solves": cal.solves,
+        "factorised": sum(p.factorised for p in cal.curve.points),
+        "pcg_iterations": [p.iterations for p in cal.curve.points],
         "largest_error": max(max(abs(e) for e in p.error) for p in cal.phases.values()),
     }
     coefficients = cal.coefficients()

@@ -58,13 +58,16 @@ def test_calibrate_particles_and_packing_agree_and_realize_the_targets(cli, tmp_
         c = p["coefficients"]
         C = static_tensor(assemble(packing, Coefficients.single(c["Kr"], c["Ks"], c["Kb"])))
         k, mu = elastic.isotropic_projection(C)
-        # the independent solve is the same linear system: round-off apart (1e-9)
+        # the independent solve is the same linear system (direct, the calibration's a PCG to 1e-5
+        # read as the energy form, second order in the residual: measured ~1e-11): 1e-9
         assert k == pytest.approx(p["realized"]["k"], rel=1e-9), name
         assert mu == pytest.approx(p["realized"]["mu"], rel=1e-9), name
         # the method's promise, 0.5 % (the fit stops at 0.1 %)
         assert k == pytest.approx(p["target"]["k"], rel=5e-3), name
         assert mu == pytest.approx(p["target"]["mu"], rel=5e-3), name
-        assert p["error"]["k"] == pytest.approx(k / p["target"]["k"] - 1, abs=1e-12)
+        # error is realized / target - 1, and realized is the independent solve to 1e-9 (above;
+        # the calibration's points are PCG solves to 1e-5, C second order in that: ~1e-11)
+        assert p["error"]["k"] == pytest.approx(k / p["target"]["k"] - 1, abs=1e-9)
     text = (tmp_path / "a" / "coefficients.toml").read_text()
     assert "[pairs.matrix.grain]" in text
 

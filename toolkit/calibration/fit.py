@@ -17,8 +17,10 @@ Method (what is measured where)
    When an error exceeds ``tol`` the point joins the curve (a Newton step with the exact slope, in
    effect) and the phase is solved again; every measured point serves every later phase. Phases
    are taken farthest first from the measured points, so the curve fills evenly: measured on the
-   16k oil-shale packing, four of its six phases cost one factorisation and two cost two; on one
-   rank two points are solved at a time, in threads (``benchmarks/verify_calibration.py``).
+   16k oil-shale packing, four of its six phases cost one solve and two cost two. Only the grid
+   ends are factorised; every other point is a PCG preconditioned by them
+   (:class:`toolkit.calibration.response.PointFamily`), so a phase's second solve, next to its
+   first, takes 0-3 iterations.
 3. A phase whose nu2D is outside the measured range at the grid ends keeps the former clamp: the
    nearest end's ``ks``, ``Kr`` matching the target in the least-squares log sense (geometric mean
    of the k and mu ratios), a :class:`ReachabilityWarning` and ``reachable = False``; its realized
@@ -297,7 +299,7 @@ def _check_target(name: str, k: float, mu: float) -> None:
         raise InputError(f"phase '{name}': target k={k:g}, mu={mu:g} must be positive to calibrate")
 
 
-def _clamped(name, target, curve: ResponseCurve, packing, comm) -> PhaseCalibration:
+def _clamped(name, target, curve: ResponseCurve, packing, comm, family) -> PhaseCalibration:
     """A phase outside the reachable range: the nearest grid end, Kr the log least-squares fit."""
     k, mu = target
     nu_t = (k - mu) / (k + mu)
@@ -305,7 +307,7 @@ def _clamped(name, target, curve: ResponseCurve, packing, comm) -> PhaseCalibrat
     k1, m1 = curve.response(ks)
     kr = math.sqrt((k / k1) * (mu / m1))
     bond = _bond(name, target, kr, ks, curve.kb, curve.r_mean)
-    point = response.measure_point(packing, ks, bond.Kr, curve.kb, comm=comm)
+    (point,) = _measure_all(packing, [(ks, bond.Kr)], family, comm)
     curve.add(point)
     rk, rm = point.moduli
     lo, hi = curve.nu_range
@@ -326,51 +328,46 @@ def _predict(name, target, curve: ResponseCurve) -> tuple[float, BondStiffness]:
     return ks, _bond(name, target, k / k1, ks, curve.kb, curve.r_mean)
 
 
-def _measure_all(packing, jobs: list, kb: float, comm, workers: int) -> list:
-    """Points of ``jobs`` [(ks, Kr), ...]: two at once in threads on one rank (splu and the solves
-    release the GIL: both cores of a serial run), one after the other under MPI (collective)."""
-    if workers > 1 and len(jobs) > 1:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(min(workers, len(jobs))) as pool:
-            return list(pool.map(lambda job: response.measure_point(packing, *job, kb), jobs))
-    return [response.measure_point(packing, ks, kr, kb, comm=comm) for ks, kr in jobs]
+def _measure_all(packing, jobs: list, family: response.PointFamily, comm, anchor: bool = False) -> list:
+    """Points of ``jobs`` [(ks, Kr), ...], one after the other (collective under MPI); ``anchor``:
+    each is factorised (the grid ends), else preconditioned by the nearest anchor."""
+    return [
+        response.measure_point(packing, ks, kr, family.kb, comm=comm, family=family, anchor=anchor)
+        for ks, kr in jobs
+    ]
 
 
-def _fit_phases(packing, targets: dict, curve: ResponseCurve, tol: float, comm, workers: int) -> dict:
+def _fit_phases(packing, targets: dict, curve: ResponseCurve, tol: float, comm, family) -> dict:
     """Reachable phases, farthest from the measured points first; each solved at its final bond.
 
-    Each round predicts every phase left from the curve, solves the ``workers`` farthest from the
-    measured points (and from each other) at their predicted bonds, adds the points, and accepts a
-    phase whose measured error is within ``tol``.
+    Each round predicts every phase left from the curve, solves the one farthest from the measured
+    points at its predicted bond, adds the point, and accepts the phase when its measured error is
+    within ``tol`` (else it is predicted again, from a curve that now has a point next to it).
     """
     done: dict[str, PhaseCalibration] = {}
     solves = dict.fromkeys(targets, 0)
     todo = dict(targets)
     while todo:
         guesses = {n: _predict(n, t, curve) for n, t in todo.items()}
-        chosen: list[str] = []
-        for _ in range(min(workers, len(guesses))):
-            taken = [math.log(guesses[c][0]) for c in chosen]
-
-            def gap(n, taken=taken, guesses=guesses):
-                s = math.log(guesses[n][0])
-                return min([curve.nearest(guesses[n][0]), *(abs(s - t) for t in taken)])
-
-            chosen.append(max((n for n in guesses if n not in chosen), key=gap))
-        jobs = [(guesses[n][0], guesses[n][1].Kr) for n in chosen]
-        for name, point in zip(chosen, _measure_all(packing, jobs, curve.kb, comm, workers), strict=True):
-            ks, bond = guesses[name]
-            curve.add(point)
-            solves[name] += 1
-            pc = PhaseCalibration(name, todo[name], bond, point.moduli, True, ks, True, solves[name])
-            err = max(abs(e) for e in pc.error)
-            log.info("calibration %s: ks=%.5g, error k %.2e mu %.2e", name, ks, *pc.error)
-            if err <= tol or solves[name] >= MAX_SOLVES:
-                if err > tol:
-                    log.warning("calibration %s: error %.2e after %d solves", name, err, solves[name])
-                done[name] = pc
-                del todo[name]
+        name = max(guesses, key=lambda n: curve.nearest(guesses[n][0]))
+        ks, bond = guesses[name]
+        (point,) = _measure_all(packing, [(ks, bond.Kr)], family, comm)
+        curve.add(point)
+        solves[name] += 1
+        pc = PhaseCalibration(name, todo[name], bond, point.moduli, True, ks, True, solves[name])
+        err = max(abs(e) for e in pc.error)
+        log.info(
+            "calibration %s: ks=%.5g, error k %.2e mu %.2e (%d PCG iterations)",
+            name,
+            ks,
+            *pc.error,
+            family.iterations[float(ks)],
+        )
+        if err <= tol or solves[name] >= MAX_SOLVES:
+            if err > tol:
+                log.warning("calibration %s: error %.2e after %d solves", name, err, solves[name])
+            done[name] = pc
+            del todo[name]
     return done
 
 
@@ -435,16 +432,16 @@ def calibrate_packing(
     if reduce.total(int((~keep).sum()), comm):
         packing = blocks.subset(packing, keep, comm)
     curve = ResponseCurve(float(kb), float(packing.mean_radius))
-    workers = 2 if reduce.size(comm) == 1 else 1
-    # the reachable range, measured (unit Kr: the response scales with it)
-    for point in _measure_all(packing, [(ks, 1.0) for ks in KS_GRID], curve.kb, comm, workers):
+    family = response.PointFamily(packing, curve.kb, comm=comm)
+    # the reachable range, measured (unit Kr: the response scales with it); both ends factorised
+    for point in _measure_all(packing, [(ks, 1.0) for ks in KS_GRID], family, comm, anchor=True):
         curve.add(point)
     lo, hi = curve.nu_range
     reach = {n: t for n, t in targets.items() if lo <= (t[0] - t[1]) / (t[0] + t[1]) <= hi}
-    phases = _fit_phases(packing, reach, curve, tol, comm, workers)
+    phases = _fit_phases(packing, reach, curve, tol, comm, family)
     for name, target in targets.items():
         if name not in reach:
-            phases[name] = _clamped(name, target, curve, packing, comm)
+            phases[name] = _clamped(name, target, curve, packing, comm, family)
     phases = {n: phases[n] for n in targets}  # phase order
     order = list(phases)
     interfaces = {

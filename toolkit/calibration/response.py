@@ -42,7 +42,7 @@ from toolkit import elastic
 from toolkit.calibration.coefficients import BondStiffness, Coefficients
 from toolkit.mpi import reduce
 
-__all__ = ["ResponsePoint", "ResponseCurve", "measure_point", "single_phase_coefficients"]
+__all__ = ["ResponsePoint", "ResponseCurve", "PointFamily", "measure_point", "single_phase_coefficients"]
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,11 @@ class ResponsePoint:
         Largest relative residual ||K w - f|| / ||f|| of the three solves.
     seconds : float
         Cost of the point (assembly, factorisation, solves), s.
+    iterations : int
+        PCG iterations of its solve (0 for a direct one, or when the first iterate already met
+        the tolerance).
+    factorised : bool
+        Whether the point was factorised (an anchor), else preconditioned by an anchor.
     """
 
     ks: float
@@ -71,6 +76,8 @@ class ResponsePoint:
     dC: np.ndarray
     residual: float = 0.0
     seconds: float = 0.0
+    iterations: int = 0
+    factorised: bool = True
 
     @property
     def moduli(self) -> tuple[float, float]:
@@ -93,6 +100,8 @@ class ResponsePoint:
             "dC": np.asarray(self.dC, float).tolist(),
             "residual": float(self.residual),
             "seconds": float(self.seconds),
+            "iterations": int(self.iterations),
+            "factorised": bool(self.factorised),
         }
 
     @classmethod
@@ -104,6 +113,8 @@ class ResponsePoint:
             dC=np.asarray(d["dC"], float),
             residual=float(d["residual"]),
             seconds=float(d["seconds"]),
+            iterations=int(d.get("iterations", 0)),
+            factorised=bool(d.get("factorised", True)),
         )
 
 
@@ -114,38 +125,116 @@ def single_phase_coefficients(names, kr: float, ks: float, kb: float, r_mean: fl
     return Coefficients({n: bond for n in names}, source="<calibration>")
 
 
-#: relative residual of the calibration's iterative solves (see :func:`measure_point`)
-CALIBRATION_RTOL = 1e-7
+#: relative residual ||K w - f|| / ||f|| of the calibration's solves (module notes: C's error is
+#: second order in it)
+CALIBRATION_RTOL = 1e-5
+#: solved states kept for the Galerkin first iterate (the nearest in log ks are used)
+BASIS_POINTS = 4
 
 
-def measure_point(packing, ks: float, kr: float, kb: float, *, comm=None) -> ResponsePoint:
+class PointFamily:
+    """The solves of one packing's single-phase network at many ``ks``: anchors and a basis.
+
+    K(ks) = Kr (A + ks B) on one bond graph. An **anchor** point is factorised (one rank: CHOLMOD;
+    several: the two-level preconditioner's block LUs and coarse grid); every other point is solved
+    by PCG preconditioned with the anchor nearest in log ks (:class:`~toolkit.dem.solver.StaticSolver`
+    ``reuse=``): the eigenvalues of K(ks0)^-1 K(ks) lie in [min(1, ks/ks0), max(1, ks/ks0)], so
+    between the grid ends (ratio <= 7 from the nearer of 0.02 and 1 on [0.02, 1] in log ks) CG needs
+    a handful of iterations and no factorisation. Its first iterate is the Galerkin projection of
+    the new system onto the states solved so far (the :data:`BASIS_POINTS` nearest in log ks): a
+    point next to measured ones (a phase's Newton step) starts within ~1e-3 of its solution.
+    Collective over ``comm`` for a distributed packing.
+    """
+
+    def __init__(self, packing, kb: float, *, comm=None):
+        self.packing, self.kb, self.comm = packing, float(kb), comm
+        self.anchors: dict[float, object] = {}  # ks -> StaticSolver (factorised)
+        self.states: dict[float, np.ndarray] = {}  # ks -> (rows * 3, 3) solved fluctuations
+        self.iterations: dict[float, int] = {}  # ks -> PCG iterations of its solve (0: anchor)
+
+    def solver(self, ks: float, kr: float, *, anchor: bool):
+        from toolkit.dem.solver import StaticSolver
+
+        coefficients = single_phase_coefficients(
+            self.packing.phase_names, kr, ks, self.kb, self.packing.mean_radius
+        )
+        if anchor or not self.anchors:
+            solver = StaticSolver(self.packing, coefficients, comm=self.comm, rtol=CALIBRATION_RTOL)
+            self.anchors[float(ks)] = solver
+            return solver
+        near = min(self.anchors, key=lambda a: abs(math.log(a / ks)))
+        return StaticSolver(
+            self.packing, coefficients, comm=self.comm, rtol=CALIBRATION_RTOL, reuse=self.anchors[near]
+        )
+
+    def guess(self, solver, f: np.ndarray, ks: float) -> np.ndarray | None:
+        """The Galerkin first iterate V y, (V^T K V) y = V^T f, V the nearest stored states."""
+        from toolkit.dem import operator
+
+        if not self.states:
+            return None
+        near = sorted(self.states, key=lambda a: abs(math.log(a / ks)))[:BASIS_POINTS]
+        V = np.column_stack([self.states[a] for a in near])
+        KV = operator.matvec(solver.op, V)
+        G = np.asarray(reduce.ordered_total(V.T @ KV, self.comm), float)
+        b = np.asarray(reduce.ordered_total(V.T @ f, self.comm), float)
+        # the states may be nearly dependent: a least-squares solve on the well-posed part
+        y = np.linalg.lstsq(0.5 * (G + G.T), b, rcond=1e-12)[0]
+        return V @ y
+
+    def keep(self, ks: float, w: np.ndarray) -> None:
+        self.states[float(ks)] = w
+
+
+def measure_point(
+    packing,
+    ks: float,
+    kr: float,
+    kb: float,
+    *,
+    comm=None,
+    family: PointFamily | None = None,
+    anchor: bool | None = None,
+) -> ResponsePoint:
     """Solve the single-phase network of ``packing`` at (Kr, ks Kr, kb Kr r_mean^2) -> value and slope.
 
     Collective over ``comm`` for a distributed packing (the solver's distributed path; the
-    derivative's bond sums are reduced here).
+    derivative's bond sums are reduced here). With a ``family`` (of this packing and ``kb``), the
+    point is solved as its notes say: factorised when ``anchor`` (default: when it is the family's
+    first point), else preconditioned by the nearest anchor and started from the stored states.
     """
-    from toolkit.dem.network import bond_stiffness_matrices
-    from toolkit.dem.solver import StaticSolver, unit_strain
+    from toolkit.dem import operator
+    from toolkit.dem.network import bond_modes
+    from toolkit.dem.solver import unit_strain
     from toolkit.dem.stress import CASES
 
     t0 = time.perf_counter()
-    coefficients = single_phase_coefficients(packing.phase_names, kr, ks, kb, packing.mean_radius)
-    # PCG (a distributed packing) to 1e-7: C is the energy of the solved state, its error second
-    # order in the solution's; measured on the 16k oil-shale packing, 2 ranks: C within 7e-10 of the
-    # 1e-10 solve (the fit's tolerance is 1e-3), 23 iterations instead of 34. A direct solve ignores it.
-    solver = StaticSolver(packing, coefficients, comm=comm, rtol=CALIBRATION_RTOL)
-    sols = solver.solve_many([unit_strain(case) for case in CASES])  # the three cases iterate together
-    C = np.column_stack([s.stress for s in sols])
-    d = solver.op.d  # the bond vectors K was assembled from (own bonds, in bond_motion's order)
-    unit_ks = np.zeros((len(d), 3))
-    unit_ks[:, 1] = 1.0
-    G = bond_stiffness_matrices(d, unit_ks)  # Ks part of each bond block per unit Ks
+    family = family if family is not None else PointFamily(packing, kb, comm=comm)
+    factorised = bool(anchor) if anchor is not None else not family.anchors
+    solver = family.solver(ks, kr, anchor=factorised)
+    strains = [unit_strain(case) for case in CASES]
+    f = np.column_stack([operator.load_vector(solver.op, e) for e in strains])
+    sols = solver.solve_many(strains, guess=family.guess(solver, f, ks))  # the three cases iterate together
+    family.keep(ks, np.column_stack([s.w.reshape(-1) for s in sols]))
+    iterations = max(s.iterations for s in sols)
+    family.iterations[float(ks)] = iterations
+    # C_ij as the network's energy bilinear form sum_b q_ib^T K_b q_jb / A of the solved total
+    # motions (module notes): equal to the stresses' columns at equilibrium, and its error is
+    # second order in the solution's for every entry (the stress of case j dotted into strain i is
+    # first order off the diagonal), so the PCG's residual costs C only its square
     q = [solver.bond_motion(s.w, s.strain) for s in sols]
-    gq = [np.einsum("mab,mb->ma", G, qi) for qi in q]
-    local = np.array([[float(np.sum(q[i] * gq[j])) for j in range(3)] for i in range(3)])
+    kq = [np.einsum("mab,mb->ma", solver.op.blocks, qi) for qi in q]
+    energy = np.array([[float(np.sum(q[i] * kq[j])) for j in range(3)] for i in range(3)])
+    C = reduce.total(energy, comm) / float(packing.area)
+    # the bond vectors K was assembled from (own bonds, in bond_motion's order): the Ks part of
+    # each bond block per unit Ks is g g^T, so dC_ij is the sum of (g . q_i)(g . q_j)
+    _, g, _ = bond_modes(solver.op.d)
+    gq = np.column_stack([np.einsum("ma,ma->m", g, qi) for qi in q])
+    local = gq.T @ gq
     dC = reduce.total(local, comm) * kr / float(packing.area)
     residual = max(s.residual for s in sols)
-    return ResponsePoint(float(ks), float(kr), C, dC, float(residual), time.perf_counter() - t0)
+    seconds = time.perf_counter() - t0
+    return ResponsePoint(float(ks), float(kr), C, dC, float(residual), seconds, int(iterations), factorised)
 
 
 @dataclass

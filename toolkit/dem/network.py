@@ -137,6 +137,20 @@ def bond_vectors(packing: Packing, comm=None) -> tuple[np.ndarray, np.ndarray]:
     return ends_vectors(packing, BondEnds(packing, comm))
 
 
+def bond_modes(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The normal, shear and bending vectors h, g, b of each bond, (M, 6) each (see
+    :func:`bond_stiffness_matrices`: K = Kr h h^T + Ks g g^T + Kb b b^T)."""
+    L = np.hypot(d[:, 0], d[:, 1])
+    n = d / L[:, None]
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    z = np.zeros(len(L))
+    h = np.column_stack([n[:, 0], n[:, 1], z, -n[:, 0], -n[:, 1], z])
+    g = np.column_stack([t[:, 0], t[:, 1], -L / 2, -t[:, 0], -t[:, 1], -L / 2])
+    b = np.zeros((len(L), 6))
+    b[:, 2], b[:, 5] = 1.0, -1.0
+    return h, g, b
+
+
 def bond_stiffness_matrices(d: np.ndarray, k: np.ndarray) -> np.ndarray:
     """Stiffness matrix of each bond on (u1x, u1y, theta1, u2x, u2y, theta2), (M, 6, 6).
 
@@ -152,14 +166,7 @@ def bond_stiffness_matrices(d: np.ndarray, k: np.ndarray) -> np.ndarray:
     k : (M, 3) ndarray
         Kr, Ks (N/m), Kb (N m/rad) per bond.
     """
-    L = np.hypot(d[:, 0], d[:, 1])
-    n = d / L[:, None]
-    t = np.column_stack([-n[:, 1], n[:, 0]])
-    z = np.zeros(len(L))
-    h = np.column_stack([n[:, 0], n[:, 1], z, -n[:, 0], -n[:, 1], z])
-    g = np.column_stack([t[:, 0], t[:, 1], -L / 2, -t[:, 0], -t[:, 1], -L / 2])
-    b = np.zeros((len(L), 6))
-    b[:, 2], b[:, 5] = 1.0, -1.0
+    h, g, b = bond_modes(d)
     return (
         k[:, 0, None, None] * h[:, :, None] * h[:, None, :]
         + k[:, 1, None, None] * g[:, :, None] * g[:, None, :]

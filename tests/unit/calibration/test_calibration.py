@@ -119,9 +119,12 @@ def test_energy_derivative_is_the_central_difference(random_packing):
 
 
 def test_realized_is_within_tolerance_by_an_independent_solve(random_packing):
-    """Three phases on a seeded packing: each measured realized equals an independent solve of the
-    single-phase network at its coefficients (same linear system: 1e-9 relative, round-off of two
-    direct solves with different assembly order), and lies within TOL = 0.1 % of its target (the
+    """Three phases on a seeded packing: each measured realized equals an independent direct solve
+    of the single-phase network at its coefficients within 1e-9 relative (the calibration's points
+    are PCG solves to CALIBRATION_RTOL = 1e-5, preconditioned by the anchors' factors, and C is
+    read as the energy bilinear form, whose error is second order in the residual: 2e-11 measured
+    on the 16k oil-shale packing; the stress columns of the same states differ by up to 1.2e-6 here),
+    and lies within TOL = 0.1 % of its target (the
     0.5 % the method promises). Interfaces are read off the curve: their independent solve is
     within 0.5 % of their series targets."""
     targets = {"kerogen": (3.8e9, 2.7e9), "illite": (68.5e9, 25.3e9), "pyrite": (191.6e9, 132.5e9)}
