@@ -119,6 +119,13 @@ def static_reason(packing: Packing, coefficients: Coefficients, comm=None) -> st
     return None
 
 
+#: relative residual of the loading's PCG (a distributed packing; the direct solve reaches ~1e-15).
+#: The stress is first order in it (times ~sqrt of the preconditioned condition number, 10-30):
+#: measured on the 16k oil-shale packing, 2 ranks, C within 5e-11 of the 1e-10 solve in ~20 %
+#: fewer iterations, against the 2e-4 the loading promises and LAMMPS's force_tol check.
+LOAD_RTOL = 1e-8
+
+
 def solve_states(
     packing: Packing, coefficients: Coefficients, todo, *, comm=None
 ) -> tuple[StaticStates | None, str | None]:
@@ -130,10 +137,10 @@ def solve_states(
         return None, reason
     try:
         # through the module: a test may hand in another solver of the same interface
-        solver = static_solver.StaticSolver(packing, coefficients, comm=comm)
+        solver = static_solver.StaticSolver(packing, coefficients, comm=comm, rtol=LOAD_RTOL)
     except DistributedNotImplemented:
         return None, "the static solver of a distributed packing is not available yet"
-    except RuntimeError as exc:  # SuperLU: "Factor is exactly singular"
+    except RuntimeError as exc:  # SingularOperator (CHOLMOD: not positive definite)
         if "singular" not in str(exc):
             raise
         return None, f"the linear operator is singular ({exc})"
