@@ -17,7 +17,7 @@ import numpy as np
 from toolkit import elastic
 from toolkit._util import json_number
 
-__all__ = ["CASES", "FullFieldResult"]
+__all__ = ["CASES", "FullFieldResult", "cross_term"]
 
 #: Load cases in column order of C: unit E_xx, unit E_yy, unit engineering shear gamma_xy.
 CASES = ("exx", "eyy", "gxy")
@@ -51,6 +51,10 @@ class FullFieldResult:
         Each pixel was solved as ``refine x refine`` sub-pixels.
     meta : dict
         Extra JSON-ready entries for :meth:`to_dict` (e.g. the case name, the moduli used).
+    fields : dict
+        Per solved load case, ``(u, r)``: the fluctuation and the true equilibrium residual times
+        the modulus scale (Pa), the solver's (2, Ny, Nx) fields. :meth:`combine` needs them for
+        the cross terms of C between cases solved apart; not part of :meth:`to_dict`.
     """
 
     C: np.ndarray
@@ -63,28 +67,44 @@ class FullFieldResult:
     plane: str | None = None
     refine: int = 1
     meta: dict = field(default_factory=dict)
+    fields: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def combine(cls, parts) -> FullFieldResult:
         """One result of parts that each solved some of the load cases (:func:`solve_effective`'s
         ``cases``): each column from the part that solved it, seconds the longest part's (they ran
-        side by side). The parts must be of the same image and settings."""
+        side by side). The parts must be of the same image and settings.
+
+        Entry (i, j) of C is the energy-consistent ``<e_i : C : e_j>``, i.e. the mean stress of
+        case j minus the cross term of case i's fluctuation and case j's residual
+        (:func:`cross_term`); a part subtracted it for its own pairs, the pairs of cases from two
+        parts are subtracted here, so the combined C equals the one of a solve of all cases.
+        """
         parts = list(parts)
         first = parts[0]
         C = np.full((3, 3), np.nan)
         iterations: dict[str, int] = {}
         residual: dict[str, float] = {}
-        for part in parts:
+        owner: dict[str, int] = {}
+        fields: dict = {}
+        for n, part in enumerate(parts):
             for case, its in part.iterations.items():
                 j = CASES.index(case)
                 C[:, j] = part.C[:, j]
                 iterations[case], residual[case] = its, part.residual[case]
+                owner[case] = n
+                fields[case] = part.fields.get(case)
+        for ci in owner:
+            for cj in owner:
+                if owner[ci] != owner[cj] and fields[ci] is not None and fields[cj] is not None:
+                    C[CASES.index(ci), CASES.index(cj)] -= cross_term(fields[ci][0], fields[cj][1])
         return replace(
             first,
             C=C,
             iterations={c: iterations[c] for c in CASES if c in iterations},
             residual={c: residual[c] for c in CASES if c in residual},
             seconds=max(p.seconds for p in parts),
+            fields=fields,
         )
 
     @property
@@ -104,7 +124,8 @@ class FullFieldResult:
 
     @property
     def symmetry_error(self) -> float:
-        """``max|C - C^T| / max|C|`` (dimensionless; of the order of ``tol``)."""
+        """``max|C - C^T| / max|C|`` (dimensionless; round-off: C is the energy-consistent tensor,
+        symmetric by construction, see :meth:`combine`)."""
         return float(elastic.symmetry_error(self.C))
 
     def engineering(self) -> dict[str, float | None]:
@@ -141,3 +162,14 @@ class FullFieldResult:
             out["plane"] = self.plane
         out.update(self.meta)
         return out
+
+
+def cross_term(u: np.ndarray, r: np.ndarray) -> float:
+    """``u . r / N`` of a fluctuation and a residual field (Pa when ``r`` is): what turns the mean
+    stress of one load case into the energy-consistent entry of C against another.
+
+    With ``r_j = b_j - A u_j`` the true residual of case j, ``<e_i C e_j> = E_i . <s_j> - u_i . r_j / N``
+    exactly (B^T s_j = -r_j); its error is ``d_i . A d_j / N`` for the errors ``d`` of the
+    fluctuations, second order in the residual, where the mean stress alone is first order.
+    """
+    return float(np.einsum("i,i->", u.ravel(), r.ravel())) / (u.size // 2)

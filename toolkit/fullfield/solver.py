@@ -92,7 +92,7 @@ import numpy as np
 import scipy.fft
 
 from toolkit.errors import ConvergenceError, InputError, ParameterError
-from toolkit.fullfield.result import CASES, FullFieldResult
+from toolkit.fullfield.result import CASES, FullFieldResult, cross_term
 from toolkit.inputs.params import FULLFIELD_TOL_RANGE
 
 __all__ = [
@@ -218,8 +218,9 @@ def node_shear(mu: np.ndarray) -> np.ndarray:
 class _Grid:
     """The staggered-grid operators of one image (y up), with its FFT Green operator.
 
-    Fields are (2, Ny, Nx) arrays: ``u[0]`` is u_x on the left face of pixel (a, j) (a counted from
-    the bottom row), ``u[1]`` u_y on its bottom face. Moduli are scaled by ``scale`` (Pa).
+    Fields are (..., 2, Ny, Nx) arrays with any leading batch shape (load cases solved together):
+    ``u[..., 0, :, :]`` is u_x on the left face of pixel (a, j) (a counted from the bottom row),
+    ``u[..., 1, :, :]`` u_y on its bottom face. Moduli are scaled by ``scale`` (Pa).
     """
 
     def __init__(
@@ -241,10 +242,18 @@ class _Grid:
         # geometry: scale lengths so that dx * dy = 1 (only the aspect ratio matters)
         h = math.sqrt(dx * dy)
         self.ix, self.iy = h / dx, h / dy  # 1 / dx, 1 / dy in the scaled lengths
+        self.square = self.ix == 1.0 and self.iy == 1.0
         self.shape = lab.shape
         self._green(k0 / self.scale, mu0 / self.scale)
-        self._work = [np.empty(self.shape) for _ in range(6)]  # strains, a temporary, stresses
-        self._spectral = [np.empty(self.gxx.shape, complex) for _ in range(2)]
+        self._buffers: dict[tuple, tuple] = {}
+
+    def _work(self, lead: tuple) -> tuple:
+        """Work buffers for fields of leading shape ``lead``: six real arrays, two spectra."""
+        if lead not in self._buffers:
+            real = tuple(np.empty(lead + self.shape) for _ in range(6))
+            spectral = tuple(np.empty(lead + self.gxx.shape, complex) for _ in range(2))
+            self._buffers[lead] = real, spectral
+        return self._buffers[lead]
 
     def _green(self, k0: float, mu0: float) -> None:
         ny, nx = self.shape
@@ -261,31 +270,35 @@ class _Grid:
         self.gxx, self.gyy, self.gxy = kyy / det, kxx / det, -kxy / det
         self.gyx = np.conj(self.gxy)
 
-    def stress(self, u: np.ndarray | None, E=(0.0, 0.0, 0.0)):
+    def stress(self, u: np.ndarray | None, E=None):
         """Centre stresses s_xx, s_yy and node shear stress s_xy of fluctuation ``u`` plus strain E.
 
-        The three arrays are work buffers of the grid, valid until its next call.
+        ``u`` is (..., 2, Ny, Nx) (None: zero, then ``E`` gives the leading shape); ``E`` is
+        (..., 3) mean strains (exx, eyy, gxy) per field, None for zero. The three (..., Ny, Nx)
+        arrays are work buffers of the grid, valid until its next call with the same leading shape.
         """
-        exx, eyy, gxy, tmp, sxx, syy = self._work
+        E = None if E is None else np.asarray(E, float)
+        lead = E.shape[:-1] if u is None else u.shape[:-3]
+        (exx, eyy, gxy, tmp, sxx, syy), _ = self._work(lead)
         if u is None:
-            exx.fill(E[0])
-            eyy.fill(E[1])
-            gxy.fill(E[2])
+            for comp, e in enumerate((exx, eyy, gxy)):
+                e[...] = E[..., comp, None, None]
         else:
-            ux, uy = u
-            _forward(ux, 1, exx)
-            _forward(uy, 0, eyy)
-            _backward(ux, 0, gxy)
-            _backward(uy, 1, tmp)
-            if self.ix != 1.0 or self.iy != 1.0:
+            ux, uy = u[..., 0, :, :], u[..., 1, :, :]
+            _forward(ux, -1, exx)
+            _forward(uy, -2, eyy)
+            _backward(ux, -2, gxy)
+            _backward(uy, -1, tmp)
+            if not self.square:
                 exx *= self.ix
                 eyy *= self.iy
                 gxy *= self.iy
                 tmp *= self.ix
             gxy += tmp
-            for e, e_mean in zip((exx, eyy, gxy), E, strict=True):
-                if e_mean:
-                    e += e_mean
+            if E is not None:
+                for comp, e in enumerate((exx, eyy, gxy)):
+                    if E[..., comp].any():
+                        e += E[..., comp, None, None]
         np.multiply(self.c11, exx, out=sxx)
         np.multiply(self.c12, eyy, out=tmp)
         sxx += tmp
@@ -297,23 +310,22 @@ class _Grid:
 
     def divergence(self, sxx, syy, sxy) -> np.ndarray:
         """``B^T s``: minus the nodal force of a stress field (the adjoint of the strain operator)."""
-        tmp = self._work[3]
-        f = np.empty((2,) + self.shape)
-        fx, fy = f
-        _backward(sxx, 1, fx)  # f_x = -(D'_x s_xx) - (D_y s_xy) ...
-        _forward(sxy, 0, tmp)
-        if self.ix != 1.0 or self.iy != 1.0:
+        lead = sxx.shape[:-2]
+        tmp = self._work(lead)[0][3]
+        f = np.empty(lead + (2,) + self.shape)
+        fx, fy = f[..., 0, :, :], f[..., 1, :, :]
+        _backward(sxx, -1, fx, negate=True)  # f_x = -(D'_x s_xx) - (D_y s_xy) ...
+        _forward(sxy, -2, tmp)
+        if not self.square:
             fx *= self.ix
             tmp *= self.iy
-        fx += tmp
-        np.negative(fx, out=fx)
-        _backward(syy, 0, fy)  # ... f_y = -(D'_y s_yy) - (D_x s_xy)
-        _forward(sxy, 1, tmp)
-        if self.ix != 1.0 or self.iy != 1.0:
+        fx -= tmp
+        _backward(syy, -2, fy, negate=True)  # ... f_y = -(D'_y s_yy) - (D_x s_xy)
+        _forward(sxy, -1, tmp)
+        if not self.square:
             fy *= self.iy
             tmp *= self.ix
-        fy += tmp
-        np.negative(fy, out=fy)
+        fy -= tmp
         return f
 
     def apply(self, u: np.ndarray) -> np.ndarray:
@@ -321,10 +333,10 @@ class _Grid:
         return self.divergence(*self.stress(u))
 
     def precondition(self, r: np.ndarray) -> np.ndarray:
-        """``A0^+ r``: the reference-medium Green operator, by FFT."""
+        """``A0^+ r``: the reference-medium Green operator, by FFT (one transform of the whole batch)."""
         rh = scipy.fft.rfft2(r, axes=(-2, -1), workers=self.workers)
-        rx, ry = rh
-        tx, ty = self._spectral
+        rx, ry = rh[..., 0, :, :], rh[..., 1, :, :]
+        tx, ty = self._work(r.shape[:-3])[1]
         np.multiply(self.gxy, ry, out=tx)
         np.multiply(self.gyx, rx, out=ty)
         rx *= self.gxx
@@ -335,71 +347,100 @@ class _Grid:
 
 
 def _forward(a: np.ndarray, axis: int, out: np.ndarray) -> None:
-    """``out[i] = a[i + 1] - a[i]`` along ``axis`` (0 or 1), periodic."""
-    if axis == 0:
-        np.subtract(a[1:], a[:-1], out=out[:-1])
-        np.subtract(a[:1], a[-1:], out=out[-1:])
+    """``out[i] = a[i + 1] - a[i]`` along ``axis`` (-2: y, -1: x), periodic."""
+    if axis == -2:
+        np.subtract(a[..., 1:, :], a[..., :-1, :], out=out[..., :-1, :])
+        np.subtract(a[..., :1, :], a[..., -1:, :], out=out[..., -1:, :])
     else:
-        np.subtract(a[:, 1:], a[:, :-1], out=out[:, :-1])
-        np.subtract(a[:, :1], a[:, -1:], out=out[:, -1:])
+        np.subtract(a[..., 1:], a[..., :-1], out=out[..., :-1])
+        np.subtract(a[..., :1], a[..., -1:], out=out[..., -1:])
 
 
-def _backward(a: np.ndarray, axis: int, out: np.ndarray) -> None:
-    """``out[i] = a[i] - a[i - 1]`` along ``axis`` (0 or 1), periodic."""
-    if axis == 0:
-        np.subtract(a[1:], a[:-1], out=out[1:])
-        np.subtract(a[:1], a[-1:], out=out[:1])
+def _backward(a: np.ndarray, axis: int, out: np.ndarray, negate: bool = False) -> None:
+    """``out[i] = a[i] - a[i - 1]`` along ``axis`` (-2: y, -1: x), periodic; its negative if ``negate``."""
+    if axis == -2:
+        hi, lo, hi0, lo0 = a[..., 1:, :], a[..., :-1, :], a[..., :1, :], a[..., -1:, :]
+        o, o0 = out[..., 1:, :], out[..., :1, :]
     else:
-        np.subtract(a[:, 1:], a[:, :-1], out=out[:, 1:])
-        np.subtract(a[:, :1], a[:, -1:], out=out[:, :1])
+        hi, lo, hi0, lo0 = a[..., 1:], a[..., :-1], a[..., :1], a[..., -1:]
+        o, o0 = out[..., 1:], out[..., :1]
+    if negate:
+        hi, lo, hi0, lo0 = lo, hi, lo0, hi0
+    np.subtract(hi, lo, out=o)
+    np.subtract(hi0, lo0, out=o0)
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> float:
+def _dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per-field inner products of two (m, 2, Ny, Nx) batches -> (m,)."""
     # einsum's own loop, not BLAS: OpenBLAS threads spin badly on a busy machine at these sizes
-    return float(np.einsum("i,i->", a.ravel(), b.ravel()))
+    m = a.shape[0]
+    return np.einsum("ij,ij->i", a.reshape(m, -1), b.reshape(m, -1))
 
 
-def _pcg(grid: _Grid, b: np.ndarray, tol: float, maxiter: int, case: str) -> tuple[np.ndarray, int, float]:
-    """Solve ``A u = b`` by preconditioned CG; return (u, iterations, final true relative residual)."""
-    bnorm = math.sqrt(_dot(b, b))
+def _pcg(
+    grid: _Grid, b: np.ndarray, tol: float, maxiter: int, cases: Sequence[str]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Solve ``A u_c = b_c`` for the batch ``b`` (m, 2, Ny, Nx), one load case per field, by
+    preconditioned CG, the fields side by side (one FFT of the batch per iteration).
+
+    Each field follows its own CG (its own step lengths; the arithmetic on a field does not depend
+    on the others in the batch) and leaves the batch when its true residual meets ``tol``.
+    Returns (u, true residual r = b - A u, iterations (m,), final relative residuals (m,)).
+    """
+    m = b.shape[0]
+    bnorm = np.sqrt(_dots(b, b))
     u = np.zeros_like(b)
-    if bnorm == 0.0:
-        return u, 0, 0.0
-    tmp = np.empty_like(b)
-    r = b.copy()
+    res = b.copy()
+    its = np.zeros(m, dtype=int)
+    rels = np.zeros(m)
+    act = np.flatnonzero(bnorm > 0)  # b = 0: u = 0 after 0 iterations
+    if act.size == 0:
+        return u, res, its, rels
+    x = np.zeros_like(b[act])
+    r = b[act].copy()
     z = grid.precondition(r)
     p = z.copy()
-    rz = _dot(r, z)
-    rel = 1.0
+    rz = _dots(r, z)
+    bn = bnorm[act]
+    rel = np.ones(act.size)
     for it in range(1, maxiter + 1):
         Ap = grid.apply(p)
-        pAp = _dot(p, Ap)
-        if not pAp > 0:
+        pAp = _dots(p, Ap)
+        if not (pAp > 0).all():
+            i = int(np.argmin(pAp > 0))
             raise ConvergenceError(
-                f"fullfield: load case {case}: CG breakdown (p.Ap = {pAp:g}) at iteration {it}, "
-                f"relative residual {rel:.3g}"
+                f"fullfield: load case {cases[act[i]]}: CG breakdown (p.Ap = {pAp[i]:g}) at "
+                f"iteration {it}, relative residual {rel[i]:.3g}"
             )
-        alpha = rz / pAp
-        u += np.multiply(p, alpha, out=tmp)
-        r -= np.multiply(Ap, alpha, out=tmp)
-        rel = math.sqrt(_dot(r, r)) / bnorm
-        if rel <= tol:
-            r = b - grid.apply(u)  # accept on the true residual, not only the recurrence
-            rel = math.sqrt(_dot(r, r)) / bnorm
-            if rel <= tol:
-                return u, it, rel
-            z = grid.precondition(r)  # the recurrence drifted: restart from the true residual
-            p = z.copy()
-            rz = _dot(r, z)
-            continue
+        alpha = (rz / pAp)[:, None, None, None]
+        x += p * alpha
+        r -= Ap * alpha
+        rel = np.sqrt(_dots(r, r)) / bn
+        restart = np.zeros(act.size, dtype=bool)
+        below = np.flatnonzero(rel <= tol)
+        if below.size:  # accept on the true residual, not only the recurrence
+            true = b[act[below]] - grid.apply(x[below])
+            r[below] = true
+            rel[below] = np.sqrt(_dots(true, true)) / bn[below]
+            done = below[rel[below] <= tol]
+            restart[below] = rel[below] > tol  # the recurrence drifted: restart from the true residual
+            u[act[done]], res[act[done]] = x[done], r[done]
+            its[act[done]], rels[act[done]] = it, rel[done]
+            if done.size:
+                keep = np.setdiff1d(np.arange(act.size), done)
+                if keep.size == 0:
+                    return u, res, its, rels
+                act, x, r, p, rz, bn, rel, restart = (a[keep] for a in (act, x, r, p, rz, bn, rel, restart))
         z = grid.precondition(r)
-        rz_new = _dot(r, z)
-        p *= rz_new / rz
+        rz_new = _dots(r, z)
+        beta = np.where(restart, 0.0, rz_new / rz)[:, None, None, None]
+        p *= beta
         p += z
         rz = rz_new
+    others = ", ".join(f"{cases[c]} {x:.3g}" for c, x in zip(act[1:], rel[1:], strict=True))
     raise ConvergenceError(
-        f"fullfield: load case {case}: relative equilibrium residual {rel:.3g} > tol {tol:g} "
-        f"after {maxiter} CG iterations"
+        f"fullfield: load case {cases[act[0]]}: relative equilibrium residual {rel[0]:.3g} > tol "
+        f"{tol:g} after {maxiter} CG iterations" + (f" (not converged either: {others})" if others else "")
     )
 
 
@@ -435,28 +476,40 @@ def _image_grid(
 
 def _solve_cases(
     grid: _Grid, tol: float, maxiter: int, cases: Sequence[str] = CASES
-) -> tuple[np.ndarray, dict[str, int], dict[str, float]]:
-    """The load ``cases`` on ``grid``: C (3, 3) in Pa (column j = mean stress of ``CASES[j]``; NaN
-    for a case not asked), CG iterations and final relative residual per case."""
+) -> tuple[np.ndarray, dict[str, int], dict[str, float], dict]:
+    """The load ``cases`` on ``grid``, solved side by side in one batched CG.
+
+    Returns C (3, 3) in Pa (column j of ``CASES[j]``; NaN for a case not asked), CG iterations and
+    final relative residual per case, and the fields ``{case: (u, r * scale)}``. Entry (i, j) is
+    the energy-consistent ``<e_i C e_j>`` = mean stress of case j along E_i minus
+    :func:`~toolkit.fullfield.result.cross_term` (u_i, r_j): second order in the residual.
+    """
     C = np.full((3, 3), np.nan)
-    iterations: dict[str, int] = {}
-    residual: dict[str, float] = {}
-    for j, case in enumerate(CASES):
-        if case not in cases:
-            continue
-        E = _UNIT_STRAINS[case]
-        if grid.solid:
-            b = -grid.divergence(*grid.stress(None, E))
-            u, its, rel = _pcg(grid, b, tol, maxiter, case)
-            sxx, syy, sxy = grid.stress(u, E)
-        else:  # every pixel is a void
-            its, rel = 0, 0.0
-            sxx = syy = sxy = np.zeros(grid.shape)
-        C[:, j] = [float(np.mean(sxx)), float(np.mean(syy)), float(np.mean(sxy))]
-        iterations[case], residual[case] = its, rel
-        log.info("fullfield %s: %d iterations, relative residual %.3g", case, its, rel)
-    C *= grid.scale
-    return C, iterations, residual
+    order = [case for case in CASES if case in cases]
+    if not order:
+        return C, {}, {}, {}
+    cols = [CASES.index(case) for case in order]
+    E = np.array([_UNIT_STRAINS[case] for case in order])
+    fields = {}
+    if grid.solid:
+        b = -grid.divergence(*grid.stress(None, E))
+        u, r, its, rel = _pcg(grid, b, tol, maxiter, order)
+        sxx, syy, sxy = grid.stress(u, E)
+        C[:, cols] = np.stack([s.mean(axis=(-2, -1)) for s in (sxx, syy, sxy)]) * grid.scale
+        r *= grid.scale
+        fields = {case: (u[n], r[n]) for n, case in enumerate(order)}
+        for ci in order:
+            for cj in order:
+                C[CASES.index(ci), CASES.index(cj)] -= cross_term(fields[ci][0], fields[cj][1])
+    else:  # every pixel is a void
+        its, rel = np.zeros(len(order), dtype=int), np.zeros(len(order))
+        C[:, cols] = 0.0
+    iterations = {case: int(i) for case, i in zip(order, its, strict=True)}
+    residual = {case: float(x) for case, x in zip(order, rel, strict=True)}
+    for case in order:
+        its_c, rel_c = iterations[case], residual[case]
+        log.info("fullfield %s: %d iterations, relative residual %.3g", case, its_c, rel_c)
+    return C, iterations, residual, fields
 
 
 # --- public API ---------------------------------------------------------------------------------
@@ -543,7 +596,7 @@ def solve_effective(
     if unknown:
         raise InputError(f"load case '{unknown[0]}' must be one of {', '.join(CASES)}")
     grid = _image_grid(raw, k, mu, dx, dy, refine, workers)
-    C, iterations, residual = _solve_cases(grid, tol, maxiter, tuple(cases))
+    C, iterations, residual, fields = _solve_cases(grid, tol, maxiter, tuple(cases))
     return FullFieldResult(
         C=C,
         iterations=iterations,
@@ -554,6 +607,7 @@ def solve_effective(
         reference=grid.reference,
         plane=plane,
         refine=int(refine),
+        fields=fields,
     )
 
 
