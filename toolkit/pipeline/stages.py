@@ -428,21 +428,23 @@ def full_field(case: Case, pmap, *, comm, t_all: float):
     """The FFT reference on the pixel image with the case's target moduli.
 
     The three load cases are independent solves of the same image: under MPI rank r solves
-    ``CASES[r::ranks]`` on one FFT thread and the ranks exchange their columns (three 3-vectors
-    and their iteration counts, not the fields), so two ranks take the time of two cases instead
+    ``CASES[r::ranks]`` on one FFT thread and the ranks exchange their results (columns, iteration
+    counts and the (2, Ny, Nx) fields that give C's cross terms between cases, about 1 MB per case
+    at 256^2), so two ranks take the time of two cases instead
     of three, and no rank spins idle in a broadcast while another computes. An error on one rank
     (a case that does not converge) is raised on every rank.
     """
     bulk, shear = case.moduli_2d()
+    tol = solver.reference_tol(bulk, shear)  # energy-consistent C: 1e-5 costs < 2e-10 of C (measured)
     ranks = reduce.size(comm)
     if ranks == 1:
-        ff = solver.fullfield_phase_map(pmap, bulk, shear)
+        ff = solver.fullfield_phase_map(pmap, bulk, shear, tol=tol)
     else:
         mine = CASES[reduce.rank(comm) :: ranks]
         part = None
         with together(comm):
             if mine:
-                part = solver.fullfield_phase_map(pmap, bulk, shear, cases=mine, workers=1)
+                part = solver.fullfield_phase_map(pmap, bulk, shear, tol=tol, cases=mine, workers=1)
         ff = FullFieldResult.combine([p for p in reduce.gather_all(part, comm) if p is not None])
     progress(f"[fullfield]   FFT reference on the pixel image  {elapsed(t_all)}")
     return ff

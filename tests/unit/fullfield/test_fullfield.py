@@ -139,7 +139,7 @@ def test_an_all_void_image_has_zero_stiffness():
 def test_random_images_symmetric_and_within_voigt_reuss_and_hs_bounds(seed):
     lab = phases_from_field(smooth_field(64, seed, 2.5), [0.4, 0.3, 0.3])
     r = solve_effective(lab, MINERALS_K, MINERALS_MU)
-    assert r.symmetry_error < 1e-7  # ~ tol: C is symmetric to solver accuracy
+    assert r.symmetry_error < 1e-14  # the energy-consistent C is symmetric by construction
     f = np.bincount(lab.ravel(), minlength=3) / lab.size
     C = (r.C + r.C.T) / 2
     scale = np.abs(C).max()
@@ -246,6 +246,29 @@ def test_convergence_error_reports_the_residual_reached():
         ConvergenceError, match=r"load case exx: relative equilibrium residual [0-9.e-]+ > tol"
     ):
         solve_effective(lab, [1.0, 0.0], [0.6, 0.0], maxiter=3)
+
+
+def test_energy_consistent_C_is_second_order_in_the_residual():
+    """C_ij = <e_i C e_j> (mean stress minus u_i.r_j / N): its error is d_i.A d_j / N, second order
+    in the residual, where the mean stress alone is first order. Measured on this 48^2 image with
+    25 % pores against tol 1e-12: 1.5e-8 at tol 1e-4 and 1.9e-10 at 1e-5 (the mean stress alone:
+    1.2e-5 and 5.7e-7); the bounds below allow 10x. The diagonal is an upper bound (energy)."""
+    lab = phases_from_field(smooth_field(48, 4, 2.0), [0.45, 0.30, 0.25])
+    k = np.array([40.0, 10.0, 0.0]) * GPA
+    mu = np.array([30.0, 5.0, 0.0]) * GPA
+    exact = solve_effective(lab, k, mu, tol=1e-12).C
+    scale = np.abs(exact).max()
+    for tol, bound in ((1e-4, 2e-7), (1e-5, 2e-9)):
+        C = solve_effective(lab, k, mu, tol=tol).C
+        assert np.abs(C - exact).max() <= bound * scale
+        assert (np.diag(C) >= np.diag(exact) - 1e-14 * scale).all()
+
+
+def test_reference_tol_is_loose_only_where_it_was_measured():
+    from toolkit.fullfield.solver import DEFAULT_TOL, REFERENCE_TOL, reference_tol
+
+    assert reference_tol([40e9, 10e9, 0.0], [30e9, 5e9, 0.0]) == REFERENCE_TOL  # voids ignored
+    assert reference_tol([40e9, 1e6], [30e9, 0.5e6]) == DEFAULT_TOL  # contrast 4e4
 
 
 # --- the discrete operators -----------------------------------------------------------------------
@@ -368,8 +391,9 @@ def test_cli_fullfield_without_an_image_exits_2(cli, tmp_path):
 
 
 def test_cases_solved_apart_and_combined_equal_the_whole_solve():
-    """The pipeline shares the load cases among MPI ranks: each case's solve does not depend on the
-    others, so the combined result equals the three-case solve bit for bit (same CG, same data)."""
+    """The pipeline shares the load cases among MPI ranks: each case's CG does not depend on the
+    others in its batch, and combine adds the cross terms of C between cases solved apart, so the
+    combined result equals the three-case solve bit for bit (same CG, same data, same sums)."""
     from toolkit.fullfield.result import FullFieldResult
 
     rng = np.random.default_rng(3)
