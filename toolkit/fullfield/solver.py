@@ -69,13 +69,32 @@ matrix per frequency,
 
 inverted in closed form (zero at zero frequency: the mean fluctuation is zero). k0 and mu0 are the
 geometric means of the extreme positive moduli of the phases present; CG is invariant to the scale
-of the preconditioner. The stopping test is on the equilibrium residual,
+of the preconditioner, so only k0/mu0 matters, and the default (1.43 on the oil shale) is the best
+of a scan over 0.1 .. 10 (iterations to 1e-6 for exx/gxy: 314/347 at 0.1, 237/273 at 1.0,
+223/255 at 1.43, 248/272 at 2.5, 281/313 at 5). A Green-Jacobi variant (the Green operator
+between diagonal scalings sqrt(diag A0 / diag A)) took 1083/1058/1123 instead of 223/241/255: the
+Green operator suits these sharp pixel interfaces. The load cases are solved side by side (one
+batched CG: one FFT of the (m, 2, Ny, Nx) stack per iteration; each case its own step lengths,
+so a case's iterates do not depend on the others in its batch). The stopping test is on the
+equilibrium residual,
 ``||b - A u||_2 <= tol ||b||_2`` (nodal force balance, default ``tol = 1e-8``), checked on the
 true residual (not only the CG recurrence) before a load case is accepted. An image whose
 right-hand side vanishes (a single phase, or a load that the microstructure carries affinely)
 takes 0 iterations. The residual is dominated by the stiffest phase: when a soft phase carries
 the load (contrast 1e6 with the stiff phase not percolating), the relative error of C can be about
 ``tol`` times the ratio of the stiffest modulus to the effective one; use a smaller ``tol`` there.
+
+C is energy-consistent: ``C_ij = <e_i C e_j>`` = the mean stress of case j along E_i minus
+``u_i . r_j / N`` (r_j the true residual; B^T s_j = -r_j), so its error is ``d_i . A d_j / N`` for
+the fluctuation errors d: second order in the residual (the mean stress alone is first order; CG
+already makes its diagonal second order, since u_j . r_j = 0), symmetric by construction, the
+diagonal an upper bound. Measured against tol 1e-12 on the oil-shale example, max|dC| / max|C|
+at tol 1e-4 / 1e-5 / 1e-6 / 1e-8: 1.2e-8 / 1.4e-10 / 1.4e-12 / 3e-15 (mean stress alone: 6.2e-7 /
+3.1e-8 / 4.5e-9 / 6.8e-11) for 476 / 592 / 719 / 986 iterations (three cases); two-phase example
+4.0e-9 / 4.0e-11 / 4.1e-13 / 2e-14 (mean stress 3.9e-6 / 2.0e-7 / 2.5e-8 / 2.3e-10). The pipeline
+solves at :data:`REFERENCE_TOL` = 1e-5 (:func:`reference_tol`) where the moduli contrast is small;
+on a contrast-4e4 image with 30 % voids the error at 1e-5 was 8e-3 (1.2e-3 at 1e-6, 7e-9 at 1e-8),
+so there it keeps 1e-8.
 
 Units: moduli in Pa (any common scale), lengths only through the pixel aspect ratio dx/dy,
 strains dimensionless; C in Pa.
