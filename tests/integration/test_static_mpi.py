@@ -165,3 +165,70 @@ def test_bond_motion_of_a_distributed_block_is_the_serial_one(solved):
     assert np.array_equal(bonds, p.bonds)  # the same bonds in the same order, block after block
     scale = np.abs(whole).max()
     assert np.abs(motion - whole).max() <= 1e-6 * scale
+
+
+CALIBRATE = r"""
+import json, sys
+import numpy as np
+from mpi4py import MPI
+from toolkit.calibration.fit import calibrate_packing
+from toolkit.calibration.response import single_phase_coefficients
+from toolkit.dem.solver import StaticSolver
+from toolkit.mpi import blocks
+from toolkit.packing.store import load_packing
+
+world = MPI.COMM_WORLD
+whole = load_packing("packing.h5")
+part = blocks.distribute(whole, world)
+names = ["pores", "kerogen", "illite", "pyrite"]
+bulk = [0.0, 3.8e9, 68.5e9, 191.6e9]
+shear = [0.0, 2.7e9, 25.3e9, 132.5e9]
+cal = calibrate_packing(part, names, bulk, shear, plane="strain", voids=["pores"], comm=world)
+# one point preconditioned by another operator's blocks and coarse level (additive)
+co = lambda ks: single_phase_coefficients(whole.phase_names, 1.0, ks, 1 / 3, whole.mean_radius)
+anchor = StaticSolver(part, co(1.0), comm=world, rtol=1e-10)
+reused = StaticSolver(part, co(0.3), comm=world, rtol=1e-10, reuse=anchor)
+sols = reused.solve_many(np.eye(3))
+out = {"phases": {n: {"ks": p.ks, "realized": list(p.realized), "error": list(p.error),
+                      "reachable": p.reachable} for n, p in cal.phases.items()},
+       "factorised": sum(p.factorised for p in cal.curve.points),
+       "iterations": [p.iterations for p in cal.curve.points],
+       "C": np.column_stack([s.stress for s in sols]).tolist(),
+       "residual": [s.residual for s in sols], "combine": reused.precond.options.combine}
+if world.Get_rank() == 0:
+    print(json.dumps(out))
+"""
+
+
+def test_distributed_calibration_and_reused_preconditioner_agree_with_serial(tmp_path):
+    """The calibration on 2 ranks (distributed PCG: the grid ends factorised, every other point
+    preconditioned by their block LUs and coarse level, combined additively) realizes the same
+    moduli as on one rank (the exact factors) within 1e-7 relative (both read C as the energy
+    form of solves to 1e-5, whose error is second order in the residual, rtol^2 times a
+    conditioning factor: measured up to 1.1e-8 here, 2e-11 on the 16k packing; 1e-7 is 1e-4 of the
+    fit's TOL), each within TOL; and a
+    distributed solve preconditioned by another operator's levels is the serial solve to 1e-8 of
+    max |C| (rtol 1e-10, as the other tests here)."""
+    from toolkit.calibration.fit import TOL, calibrate_packing
+    from toolkit.calibration.response import single_phase_coefficients
+
+    p = _random(13)
+    save_packing(tmp_path / "packing.h5", p)
+    proc = run_mpi_script(CALIBRATE, tmp_path, ranks=2, timeout=600)
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    names = ["pores", "kerogen", "illite", "pyrite"]
+    bulk, shear = [0.0, 3.8e9, 68.5e9, 191.6e9], [0.0, 2.7e9, 25.3e9, 132.5e9]
+    serial = calibrate_packing(p, names, bulk, shear, plane="strain", voids=["pores"])
+    assert got["factorised"] == 2 and sum(q.factorised for q in serial.curve.points) == 2
+    assert got["combine"] == "additive"
+    for name, ph in serial.phases.items():
+        mpi = got["phases"][name]
+        assert mpi["reachable"] == ph.reachable
+        assert mpi["realized"] == pytest.approx(ph.realized, rel=1e-7), name
+        if ph.reachable:
+            assert max(abs(e) for e in mpi["error"]) <= TOL, name
+    co = single_phase_coefficients(p.phase_names, 1.0, 0.3, 1 / 3, p.mean_radius)
+    C_serial = StaticSolver(p, co).tensor()
+    C = np.asarray(got["C"])
+    assert np.abs(C - C_serial).max() <= 1e-8 * np.abs(C_serial).max()
+    assert max(got["residual"]) < 1e-10

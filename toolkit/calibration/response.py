@@ -299,6 +299,16 @@ class ResponseCurve:
     # -- interpolation -------------------------------------------------------------------------
 
     def _splines(self):
+        """The two interpolants, built once per set of points (every phase's prediction reads them)."""
+        key = len(self.points)
+        cached = getattr(self, "_spline_cache", None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        value = self._build_splines()
+        self._spline_cache = (key, value)
+        return value
+
+    def _build_splines(self):
         from scipy.interpolate import CubicHermiteSpline
 
         pts = self._sorted()

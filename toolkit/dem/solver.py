@@ -31,9 +31,10 @@ Which method
 ------------
 A whole packing (one rank): one sparse Cholesky factorisation (CHOLMOD) for all strains
 (:func:`toolkit.dem.operator.factorise`). With ``reuse=`` (the calibration's points), PCG
-preconditioned by the other solver's factorisation instead. A distributed block: :func:`toolkit.dem.twolevel.pcg` with block-Jacobi LUs of each
-rank's block and the Galerkin coarse grid (module notes there); w is returned with zero mean
-translation (the direct solve pins disk 0; the stress does not depend on it).
+preconditioned by the other solver's factorisation instead. A distributed block:
+:func:`toolkit.dem.twolevel.pcg` with block-Jacobi LUs of each rank's block and the Galerkin
+coarse grid (module notes there); w is returned with zero mean translation (the direct solve pins
+disk 0; the stress does not depend on it).
 
 Measured (``benchmarks/bench_static_mpi.py``, this 2-core machine shared with other jobs, so
 seconds are +-30 %; 16k = the oil-shale packing, 15,359 disks, 31,239 bonds, six phases with Kr
@@ -68,7 +69,7 @@ grows with N once the coarse grid is capped (89 at 241k, 210 at 965k).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -146,7 +147,9 @@ class StaticSolver:
         factorisation preconditions this one instead of a new one: PCG, on one rank with its exact
         factor (the eigenvalues of K_reuse^-1 K lie between the smallest and the largest ratio of
         the two operators' coefficients, so CG needs about sqrt of that ratio times log(1/rtol)
-        iterations), on several with its block-Jacobi LUs and a coarse grid of this K. Saves the
+        iterations), on several with its block-Jacobi LUs and coarse level, combined additively
+        (measured on the 16k oil-shale calibration, 2 ranks: 0-4 more iterations than a fresh
+        coarse grid with deflation, no set-up, one product with K fewer per iteration). Saves the
         factorisation when several close operators are solved (the calibration's points).
     """
 
@@ -183,10 +186,12 @@ class StaticSolver:
             base = reuse.precond if reuse.iterative else Factored(reuse._lu, reuse._keep)
             if isinstance(base, Factored):  # one rank: the other's exact factor
                 self.precond = base
-            else:  # its block LUs, this K's coarse grid
+            else:  # its block LUs and coarse level, combined additively (twolevel.TwoLevel)
+                options = replace(options or base.options, combine="additive")
                 self.precond = twolevel.TwoLevel(
-                    self.op, packing, options or base.options, blocks=base.blocks
+                    self.op, packing, options, blocks=base.blocks, coarse=base.coarse
                 )
+
         elif self.iterative:
             self.precond = twolevel.TwoLevel(self.op, packing, options or twolevel.Options())
         else:

@@ -346,17 +346,31 @@ class CoarseSpace:
 class TwoLevel:
     """M r of the two levels, additive or multiplicative (module notes)."""
 
-    def __init__(self, op, packing, options: Options = Options(), *, blocks: BlockJacobi | None = None):
+    def __init__(
+        self,
+        op,
+        packing,
+        options: Options = Options(),
+        *,
+        blocks: BlockJacobi | None = None,
+        coarse: CoarseSpace | None = None,
+    ):
         import time
 
+        # ``blocks`` / ``coarse`` of another operator on the same bonds and rows (other
+        # coefficients, ``StaticSolver(reuse=)``): any SPD block inverse and coarse correction
+        # precondition, but the deflation start (P^T r = 0) needs this K's own coarse operator,
+        # so a reused coarse level is combined additively (M = B + Q: SPD for any K)
+        if coarse is not None and options.combine == "deflation":
+            raise InputError("two-level options: a coarse level of another operator cannot deflate this one")
         self.op, self.options = op, options
         xy = np.column_stack([packing.x, packing.y])
         t0 = time.perf_counter()
-        # ``blocks`` of another operator on the same bonds and rows (other coefficients): any SPD
-        # block inverse preconditions; the coarse level must be this K's (the deflation start)
         self.blocks = blocks if blocks is not None else BlockJacobi(op, xy, options)
         t1 = time.perf_counter()
-        self.coarse = CoarseSpace(op, packing, options) if options.coarse else None
+        if coarse is None and options.coarse:
+            coarse = CoarseSpace(op, packing, options)
+        self.coarse = coarse
         self.seconds = {"blocks": t1 - t0, "coarse": time.perf_counter() - t1}
 
     def apply(self, r: np.ndarray) -> np.ndarray:
