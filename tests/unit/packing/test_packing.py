@@ -69,6 +69,24 @@ def test_jammed_state_quality(pack2k):
     assert p.x.min() >= 0 and p.x.max() <= 0.02 and p.y.min() >= 0 and p.y.max() <= 0.01
 
 
+def test_protocol_stops_at_the_target_overlap_in_force_balance(pack2k):
+    """Steps 2-3 of the protocol: the secant stops inside its band, force-balanced, near jamming."""
+    spec, stats = SPEC2K, pack2k.meta["stats"]
+    # the stop rule of _jam: |mean overlap - target| <= 0.3 target, reached within max_secant steps
+    assert abs(stats["mean_overlap"] - spec.target_overlap) <= 0.3 * spec.target_overlap
+    assert 1 <= stats["secant_steps"] < spec.max_secant
+    # FIRE stopped on its force tolerance: largest force <= ftol (unit contact stiffness, so the
+    # mean contact force is the mean overlap); residual_force is that ratio
+    assert stats["residual_force"] * stats["mean_overlap"] <= spec.ftol * (1 + 1e-9)
+    # just above jamming: random close packing of 2D disks of size ratio 1.66 is ~0.84 (measured
+    # 0.840-0.842 at 2k-16k over seeds); the last secant fraction is jammed at overlap ~5e-4, i.e.
+    # phi - phi_J ~ 6e-4, and the insertion fraction 0.85 is an upper bound
+    assert 0.835 < stats["fraction_jammed"] < spec.fraction
+    # the shrink that removes the last overlap costs at most ~2 x the largest overlap in fraction
+    assert stats["fraction_jammed"] * (1 - 2.5 * stats["max_overlap"]) <= pack2k.solid_fraction
+    assert pack2k.solid_fraction < stats["fraction_jammed"]
+
+
 def test_no_overlap_after_shrink_and_bonds_obey_the_gap_rule(pack2k):
     p = pack2k
     gaps, i, j = _min_image_gaps(p)
