@@ -70,6 +70,13 @@ def tagged_lattice(nx: int, comm):
     return tagged
 
 
+def _default_options():
+    """The preconditioner's defaults (toolkit.dem.twolevel.Options), so that the flags follow them."""
+    from toolkit.dem.twolevel import Options
+
+    return Options()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     where = parser.add_mutually_exclusive_group(required=True)
@@ -79,9 +86,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rtol", type=float, default=1e-10)
     parser.add_argument("--combine", default="deflation")
     parser.add_argument("--split", default="geometric")
-    parser.add_argument("--max-rows", type=int, default=50_000)
-    parser.add_argument("--spacing", type=float, default=4.0)
-    parser.add_argument("--max-nodes", type=int, default=4096)
+    default = _default_options()
+    parser.add_argument("--max-rows", type=int, default=default.max_rows)
+    parser.add_argument("--spacing", type=float, default=default.spacing)
+    parser.add_argument("--max-nodes", type=int, default=default.max_nodes)
     parser.add_argument("--no-rotation", action="store_true")
     parser.add_argument("--no-coarse", action="store_true")
     parser.add_argument("--ordering", default="mmd")
@@ -142,7 +150,17 @@ def main(argv: list[str] | None = None) -> int:
                 "blocks_per_rank": len(pre.blocks.parts),
                 "lu_fill": None if pre.blocks.fill is None else int(reduce.total(pre.blocks.fill, comm)),
                 "coarse_nodes": pre.coarse.nx * pre.coarse.ny if pre.coarse else 0,
+                "coarse_dropped_nodes": pre.coarse.dropped if pre.coarse else 0,
+                "coarse_spacing_diameters": round(
+                    packing.lengths[0] / pre.coarse.nx / (2.0 * packing.mean_radius), 2
+                )
+                if pre.coarse
+                else None,
                 "seconds": {k: round(v, 3) for k, v in pre.seconds.items()},
+                "coarse_seconds": {
+                    k: round(v, 3) for k, v in (pre.coarse.seconds if pre.coarse else {}).items()
+                },
+                "applied_seconds": {k: round(v, 3) for k, v in pre.applied.items()},
             }
         if reference is not None:
             out["C_vs_direct"] = float(np.abs(C - reference).max() / np.abs(reference).max())

@@ -31,8 +31,9 @@ The rigid translations (K's null space)
 K w = f is consistent (every bond's load sums to zero, so f is orthogonal to the translations);
 f is projected onto their complement (its mean force removed, one reduction), conjugate gradient
 then stays in K's range (each residual is f minus products with K), and w is returned with zero
-mean translation (one reduction). Only the coarse problem is pinned (its node 0: P maps coarse
-translations to the fine ones, which K annihilates), and a block that is the whole of a one-rank
+mean translation (one reduction). Only the coarse problem is pinned (its first node with disks
+in its support: P maps coarse translations to the fine ones, which K annihilates; nodes with an
+empty support, in a pore, are left out of it), and a block that is the whole of a one-rank
 packing (no split) is pinned as :func:`~toolkit.dem.operator.factorise` does.
 
 Collectives: every dot product is reduced in rank order (:func:`toolkit.mpi.reduce.ordered_total`:
@@ -43,6 +44,7 @@ module because it is the iterative method and its preconditioner, independent of
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -246,6 +248,10 @@ def _ghost_positions(op, xy: np.ndarray) -> np.ndarray:
     return out
 
 
+#: a coarse node takes part in the coarse solve when its support holds this many disks' weight
+_MIN_SUPPORT = 1.0
+
+
 class CoarseSpace:
     """The coarse grid: prolongation P (own rows), Galerkin operator P^T K P, its factorisation.
 
@@ -264,6 +270,10 @@ class CoarseSpace:
         P^T K P summed over all ranks; dof 2a, 2a + 1 the x, y displacements of node a.
     reach : int
         R, the widest node offset the coarse matrix couples.
+    dropped : int
+        Nodes left out of the coarse solve: the bilinear weights of the disks in their support sum
+        to less than one (a pore wider than an element empties a node's support, and its rows of
+        P^T K P are zero); Q = P A_c^-1 P^T is taken over the other nodes' DOFs.
     """
 
     def __init__(self, op, packing, options: Options):
@@ -276,10 +286,22 @@ class CoarseSpace:
         self.nx, self.ny = max(2, int(round(lx / h))), max(2, int(round(ly / h)))
         nodes = self.nx * self.ny
         xy = np.column_stack([packing.x, packing.y])
+        t0 = time.perf_counter()
         P = self._prolongation(_ghost_positions(op, xy), packing.box, options.rotation)
         local = (P.T @ sp.csr_matrix(op.K @ P)).tocoo()  # this rank's bonds: sum_b P_b^T K_b P_b
+        t1 = time.perf_counter()
         self.matrix, self.reach = self._total(local, nodes)
-        self._lu = cholesky(self.matrix[2:, 2:])
+        # nodes with less than one disk's weight in their support (in a pore wider than an element,
+        # or at its edge) would make P^T K P singular: their DOFs are left out of the coarse solve
+        own = P[: op.size : 3]  # own disks' ux rows: column 2a holds node a's bilinear weights
+        support = reduce.total(np.asarray(own.sum(axis=0)).ravel()[0::2], self.comm)
+        kept = np.flatnonzero(np.repeat(support >= _MIN_SUPPORT, 2))
+        self.dropped = nodes - len(kept) // 2
+        self._free = kept[2:]  # the first kept node pinned (the coarse translations)
+        t2 = time.perf_counter()
+        self._lu = cholesky(self.matrix[self._free][:, self._free])
+        #: set-up seconds: P and this rank's P^T K P, the sum over the ranks, the factorisation
+        self.seconds = {"galerkin": t1 - t0, "total": t2 - t1, "factorise": time.perf_counter() - t2}
         self.P = P[: op.size].tocsr()
         self.PT = self.P.T.tocsr()
 
@@ -339,7 +361,7 @@ class CoarseSpace:
             -1, r.shape[1]
         )
         u = np.zeros_like(rc)
-        u[2:] = self._lu.solve(np.ascontiguousarray(rc[2:]))
+        u[self._free] = self._lu.solve(np.ascontiguousarray(rc[self._free]))
         return self.P @ u
 
 
@@ -347,8 +369,6 @@ class TwoLevel:
     """M r of the two levels, additive or multiplicative (module notes)."""
 
     def __init__(self, op, packing, options: Options = Options()):
-        import time
-
         self.op, self.options = op, options
         xy = np.column_stack([packing.x, packing.y])
         t0 = time.perf_counter()
@@ -356,21 +376,29 @@ class TwoLevel:
         t1 = time.perf_counter()
         self.coarse = CoarseSpace(op, packing, options) if options.coarse else None
         self.seconds = {"blocks": t1 - t0, "coarse": time.perf_counter() - t1}
+        #: seconds spent in :meth:`apply` so far, by part (blocks, coarse, matvec)
+        self.applied: dict[str, float] = {}
 
     def apply(self, r: np.ndarray) -> np.ndarray:
-        """M r for ``r`` (3 rows, k) (collective)."""
+        """M r for ``r`` (3 rows, k) (collective); its cost is added to ``self.applied``."""
         from toolkit.dem.operator import matvec
 
         if self.coarse is None:
-            return self.blocks.apply(r)
+            return self._timed("blocks", self.blocks.apply, r)
         if self.options.combine == "additive":
-            return self.blocks.apply(r) + self.coarse.apply(r)
+            return self._timed("blocks", self.blocks.apply, r) + self._timed("coarse", self.coarse.apply, r)
         if self.options.combine == "deflation":  # A-DEF2: residuals already have P^T r = 0 (start)
-            m = self.blocks.apply(r)
-            return m + self.coarse.apply(r - matvec(self.op, m))
-        y = self.coarse.apply(r)
-        m = self.blocks.apply(r - matvec(self.op, y))
-        return y + m - self.coarse.apply(matvec(self.op, m))
+            m = self._timed("blocks", self.blocks.apply, r)
+            return m + self._timed("coarse", self.coarse.apply, r - self._timed("matvec", matvec, self.op, m))
+        y = self._timed("coarse", self.coarse.apply, r)
+        m = self._timed("blocks", self.blocks.apply, r - self._timed("matvec", matvec, self.op, y))
+        return y + m - self._timed("coarse", self.coarse.apply, self._timed("matvec", matvec, self.op, m))
+
+    def _timed(self, what: str, fn, *args):
+        t0 = time.perf_counter()
+        out = fn(*args)
+        self.applied[what] = self.applied.get(what, 0.0) + time.perf_counter() - t0
+        return out
 
     @property
     def deflates(self) -> bool:

@@ -115,6 +115,7 @@ def test_coarse_prolongation_is_exact_on_affine_fields():
         dict(max_rows=120, rotation=False),
         dict(max_rows=100, coarse=False),
         dict(max_rows=90, combine="multiplicative", ordering="nd"),
+        dict(max_rows=80, max_nodes=16),  # the grid coarsened to fit the cap
     ],
 )
 def test_pcg_with_a_forced_block_split_gives_the_direct_solution(options):
@@ -140,6 +141,46 @@ def test_pcg_with_a_forced_block_split_gives_the_direct_solution(options):
         w = w - np.r_[w[:, :2].mean(axis=0), 0.0]
         assert np.abs(s.w[:, :2].mean(axis=0)).max() <= 1e-12 * np.abs(w).max()  # zero mean translation
         assert np.abs(s.w - w).max() <= 1e-6 * np.abs(w).max()
+
+
+@pytest.mark.parametrize("max_nodes", [10_000, 30, 16])
+def test_coarse_grid_keeps_the_spacing_unless_it_exceeds_the_node_cap(max_nodes):
+    """The grid is round(L / h) nodes along each side at h = spacing x mean diameter when that fits
+    ``max_nodes``, and otherwise the finest grid of the 5 % coarsening steps that fits."""
+    from toolkit.dem import operator, twolevel
+
+    p, co = _holey_two_phase()
+    op = operator.assemble(p, co)
+    cs = twolevel.CoarseSpace(op, p, twolevel.Options(spacing=2.0, max_nodes=max_nodes))
+    lx, ly = p.lengths
+    h = 2.0 * 2.0 * p.mean_radius
+    asked = (round(lx / h), round(ly / h))
+    if asked[0] * asked[1] <= max_nodes:
+        assert (cs.nx, cs.ny) == asked
+    else:
+        assert cs.nx <= asked[0] and cs.ny <= asked[1] and cs.nx * cs.ny <= max_nodes
+        # not coarsened beyond need: the first 5 % step below the cap is taken; rounding each side
+        # of a few nodes can still drop the count by up to ~2x here, hence a quarter as the bound
+        assert cs.nx * cs.ny > max_nodes / 4
+
+
+def test_coarse_nodes_in_a_pore_are_left_out_and_pcg_still_gives_the_direct_solution():
+    """A pore wider than two coarse elements empties a node's support (its rows of P^T K P are
+    zero): the node is dropped from the coarse solve and PCG converges to the direct solution."""
+    from toolkit.dem import twolevel
+
+    p, co = _holey_two_phase()
+    cx, cy = p.box[0] + 0.5 * p.lengths[0], p.box[2] + 0.5 * p.lengths[1]
+    p = p.subset((p.x - cx) ** 2 + (p.y - cy) ** 2 > (4.5 * 2.0 * p.mean_radius) ** 2)
+    options = twolevel.Options(max_rows=80, spacing=2.0)
+    it = StaticSolver(p, co, method="pcg", options=options)
+    assert it.precond.coarse.dropped >= 1
+    C_direct = StaticSolver(p, co).tensor()
+    sols = it.solve_many(np.eye(3))
+    C = np.column_stack([s.stress for s in sols])
+    # as test_pcg_with_a_forced_block_split_gives_the_direct_solution (rtol 1e-10 -> C to 1e-8)
+    assert np.abs(C - C_direct).max() <= 1e-8 * np.abs(C_direct).max()
+    assert all(s.residual < 1e-10 for s in sols)
 
 
 def test_one_block_pcg_is_the_pinned_direct_solve():
