@@ -211,6 +211,7 @@ def full_loading(tagged, coefficients, case, comm, seconds, memory, report, args
         atom_steps_per_second=tagged.n * sum(steps) / sum(r.seconds for r in dem.runs),
         C_GPa=(np.asarray(dem.C_sym) / 1e9).round(4).tolist(),
         protocol=dem.meta["protocol"],
+        static_solver=dem.meta.get("static"),
         peak_memory_mib_per_rank=memory,
     )
     return 0

@@ -57,11 +57,32 @@ At scale the exact block solves dominate: a tagged 500 x 500 lattice (241,217 di
 image, 1000:1) on 2 ranks: 89 iterations, set-up 33 s (LUs of 7 strips of 20k disks per rank,
 nested dissection, fill 180 per DOF), solve 158 s, 2.0 GB per rank. The 1000 x 1000 lattice
 (964,737 disks after the image's pores, 2,880,347 bonds, same options, 25 strips per rank,
-coarse grid capped at 4096 nodes, i.e. ~8 diameters): 199-211 iterations, assemble 6.4 s, LUs
+coarse grid capped at 4096 nodes, i.e. ~16 diameters): 199-211 iterations, assemble 6.4 s, LUs
 50 s + coarse 3.7 s, solve 1092 s (5.2 s per iteration for the three cases), 6.4 GB per rank.
-Plain block-Jacobi (an exact LU per block) with a bilinear coarse grid is not the cheap iteration
-the targets need: an iteration costs about one direct solve of the rank's block, and the count
-grows with N once the coarse grid is capped (89 at 241k, 210 at 965k).
+The count grows with the coarse spacing, not with N: about 10 iterations per diameter of spacing.
+
+Coarse cap and block size (2026-12-17, CHOLMOD blocks of <= 50k disks, 1000:1, 2 ranks; the
+machine was loaded 3-6x, so CPU seconds of both ranks summed, ``/usr/bin/time``, are the cost
+figure; ``bench_static_mpi.py --lattice NX --max-nodes M --max-rows B``):
+
+==================  ===========  ===========  ==========  =========================================
+lattice             coarse grid  spacing, d   iterations  notes
+==================  ===========  ===========  ==========  =========================================
+500 x 500 (241k)    3,969        7.9          77          117 CPU-s (the old 4096 cap)
+500 x 500           8,281        5.5          53-55       114 CPU-s
+500 x 500           15,625       4.0          39-40       104 CPU-s; coarse LU 27 s of 95 s set-up
+500 x 500, B 12.5k  15,625       4.0          55-56       108 CPU-s: 10 blocks per rank, not cheaper
+1000 x 1000 (965k)  31,684       5.6          56-57       65 nodes in pores dropped; 470 CPU-s
+==================  ===========  ===========  ==========  =========================================
+
+The coarse factorisation (CHOLMOD of the periodic 25-point stencil, every rank) grows as
+nodes^1.5: 8 CPU-s at 15.6k nodes (31k DOFs, fill ~300 per DOF), 86 s of 389 s set-up at 31.7k
+nodes on the loaded machine (blocks 292 s), its solve 0.26 x the blocks' per application; hence
+``Options.max_nodes = 32768`` (4 diameters up to ~500k disks, 5.6 at 10^6; 62.5k nodes at
+4 diameters would save ~17 iterations for ~3x the coarse factorisation). Smaller blocks do not
+pay: the blocks' solve costs ~1.7-2.1 CPU-us per disk for 3 cases at any size from 6k to 90k
+disks (the factorisation 75 / 100 / 144 / 547 CPU-us per disk at 6k / 13k / 30k / 90k), and the
+iterations rise (40 -> 56 at 12.5k-disk blocks).
 """
 
 from __future__ import annotations

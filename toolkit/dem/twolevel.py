@@ -74,7 +74,11 @@ class Options:
     spacing : float
         Coarse node spacing, mean diameters (raised when the grid would exceed ``max_nodes``).
     max_nodes : int
-        Largest coarse grid, nodes.
+        Largest coarse grid, nodes. The iterations grow about linearly with the spacing (measured
+        on the tagged lattice at 1000:1, 241k disks: 40 / 54 / 77 at 4 / 5.5 / 7.8 diameters), the
+        coarse factorisation (CHOLMOD, every rank) as nodes^1.5 (8 CPU-s at 15.6k nodes): 32,768
+        keeps 4 diameters up to ~500k disks and ~5.6 at 10^6 (module notes of
+        :mod:`toolkit.dem.solver`).
     rotation : bool
         Prolong the field's rotation to the disks' theta (else theta is left to the fine level).
     combine : str
@@ -90,7 +94,7 @@ class Options:
     max_rows: int = 50_000
     split: str = "geometric"
     spacing: float = 4.0
-    max_nodes: int = 4096
+    max_nodes: int = 32_768
     rotation: bool = True
     combine: str = "deflation"
     coarse: bool = True
