@@ -79,10 +79,13 @@ The coarse factorisation (CHOLMOD of the periodic 25-point stencil, every rank) 
 nodes^1.5: 8 CPU-s at 15.6k nodes (31k DOFs, fill ~300 per DOF), 86 s of 389 s set-up at 31.7k
 nodes on the loaded machine (blocks 292 s), its solve 0.26 x the blocks' per application; hence
 ``Options.max_nodes = 32768`` (4 diameters up to ~500k disks, 5.6 at 10^6; 62.5k nodes at
-4 diameters would save ~17 iterations for ~3x the coarse factorisation). Smaller blocks do not
-pay: the blocks' solve costs ~1.7-2.1 CPU-us per disk for 3 cases at any size from 6k to 90k
-disks (the factorisation 75 / 100 / 144 / 547 CPU-us per disk at 6k / 13k / 30k / 90k), and the
-iterations rise (40 -> 56 at 12.5k-disk blocks).
+4 diameters would save ~17 iterations for ~3x the coarse factorisation). The blocks' solve costs
+~1.7-2.1 CPU-us per disk for 3 cases at any size from 6k to 90k disks, their factorisation 75 /
+100 / 144 / 547 CPU-us per disk at 6k / 13k / 30k / 90k, while the iterations rise with smaller
+blocks (40 -> 56 at 12.5k-disk blocks, 241k): at 241k 12.5k-disk blocks do not pay, at 1M
+(48k-disk blocks at max_rows 50k) 25k ones do: the whole ``bench_million.py --full`` loading
+287.8 s against 302.1 s (solver 6.1 s assemble, 79.5 s blocks + coarse, 139.0 s solve; 3.3 GiB
+per rank), hence ``max_rows = 25000`` (the 16k packing keeps one block per rank).
 """
 
 from __future__ import annotations

@@ -67,7 +67,8 @@ class Options:
     Attributes
     ----------
     max_rows : int
-        Largest block-Jacobi sub-block, disks.
+        Largest block-Jacobi sub-block, disks (1M lattice, 2 ranks: 25k against 50k, loading
+        287.8 s against 302.1 s; the factorisation per disk grows with the block, the solve not).
     split : str
         ``"geometric"`` (recursive coordinate bisection of the rank's disks) or ``"index"``
         (consecutive rows).
@@ -91,7 +92,7 @@ class Options:
         Use the coarse level at all (False: block-Jacobi alone, for measurements).
     """
 
-    max_rows: int = 50_000
+    max_rows: int = 25_000
     split: str = "geometric"
     spacing: float = 4.0
     max_nodes: int = 32_768
