@@ -184,6 +184,8 @@ names = ["pores", "kerogen", "illite", "pyrite"]
 bulk = [0.0, 3.8e9, 68.5e9, 191.6e9]
 shear = [0.0, 2.7e9, 25.3e9, 132.5e9]
 cal = calibrate_packing(part, names, bulk, shear, plane="strain", voids=["pores"], comm=world)
+# the whole packing on every rank (as bench_million's calibration lattice): nothing to sum
+whole_cal = calibrate_packing(whole, names, bulk, shear, plane="strain", voids=["pores"], comm=world)
 # one point preconditioned by another operator's blocks and coarse level (additive)
 co = lambda ks: single_phase_coefficients(whole.phase_names, 1.0, ks, 1 / 3, whole.mean_radius)
 anchor = StaticSolver(part, co(1.0), comm=world, rtol=1e-10)
@@ -191,6 +193,7 @@ reused = StaticSolver(part, co(0.3), comm=world, rtol=1e-10, reuse=anchor)
 sols = reused.solve_many(np.eye(3))
 out = {"phases": {n: {"ks": p.ks, "realized": list(p.realized), "error": list(p.error),
                       "reachable": p.reachable} for n, p in cal.phases.items()},
+       "whole": {n: [p.coefficients.Kr, p.coefficients.Ks] for n, p in whole_cal.phases.items()},
        "factorised": sum(p.factorised for p in cal.curve.points),
        "iterations": [p.iterations for p in cal.curve.points],
        "C": np.column_stack([s.stress for s in sols]).tolist(),
@@ -206,9 +209,11 @@ def test_distributed_calibration_and_reused_preconditioner_agree_with_serial(tmp
     moduli as on one rank (the exact factors) within 1e-7 relative (both read C as the energy
     form of solves to 1e-5, whose error is second order in the residual, rtol^2 times a
     conditioning factor: measured up to 1.1e-8 here, 2e-11 on the 16k packing; 1e-7 is 1e-4 of the
-    fit's TOL), each within TOL; and a
-    distributed solve preconditioned by another operator's levels is the serial solve to 1e-8 of
-    max |C| (rtol 1e-10, as the other tests here)."""
+    fit's TOL), each within TOL; and a distributed solve preconditioned by another operator's
+    levels is the serial solve to 1e-8 of max |C| (rtol 1e-10, as the other tests here). A whole
+    packing calibrated with a communicator (every rank solving all of it) gives the serial
+    coefficients (the same direct solves: 1e-9); it gave half the Kr when the energy sums were
+    reduced over the ranks."""
     from toolkit.calibration.fit import TOL, calibrate_packing
     from toolkit.calibration.response import single_phase_coefficients
 
@@ -225,6 +230,9 @@ def test_distributed_calibration_and_reused_preconditioner_agree_with_serial(tmp
         mpi = got["phases"][name]
         assert mpi["reachable"] == ph.reachable
         assert mpi["realized"] == pytest.approx(ph.realized, rel=1e-7), name
+        # a whole packing under MPI is solved on every rank (direct): the serial coefficients
+        # (with C summed over the ranks its realized looked right at half the Kr)
+        assert got["whole"][name] == pytest.approx([ph.coefficients.Kr, ph.coefficients.Ks], rel=1e-9), name
         if ph.reachable:
             assert max(abs(e) for e in mpi["error"]) <= TOL, name
     co = single_phase_coefficients(p.phase_names, 1.0, 0.3, 1 / 3, p.mean_radius)

@@ -176,8 +176,9 @@ class PointFamily:
         near = sorted(self.states, key=lambda a: abs(math.log(a / ks)))[:BASIS_POINTS]
         V = np.column_stack([self.states[a] for a in near])
         KV = operator.matvec(solver.op, V)
-        G = np.asarray(reduce.ordered_total(V.T @ KV, self.comm), float)
-        b = np.asarray(reduce.ordered_total(V.T @ f, self.comm), float)
+        comm = solver.op.comm  # None for a whole packing (every rank holds all of it)
+        G = np.asarray(reduce.ordered_total(V.T @ KV, comm), float)
+        b = np.asarray(reduce.ordered_total(V.T @ f, comm), float)
         # the states may be nearly dependent: a least-squares solve on the well-posed part
         y = np.linalg.lstsq(0.5 * (G + G.T), b, rcond=1e-12)[0]
         return V @ y
@@ -225,13 +226,15 @@ def measure_point(
     q = [solver.bond_motion(s.w, s.strain) for s in sols]
     kq = [np.einsum("mab,mb->ma", solver.op.blocks, qi) for qi in q]
     energy = np.array([[float(np.sum(q[i] * kq[j])) for j in range(3)] for i in range(3)])
-    C = reduce.total(energy, comm) / float(packing.area)
+    # summed over the ranks only for a distributed packing: a whole one (every rank solving all of
+    # it, e.g. a calibration lattice under MPI) has all its bonds on every rank
+    C = reduce.total(energy, solver.op.comm) / float(packing.area)
     # the bond vectors K was assembled from (own bonds, in bond_motion's order): the Ks part of
     # each bond block per unit Ks is g g^T, so dC_ij is the sum of (g . q_i)(g . q_j)
     _, g, _ = bond_modes(solver.op.d)
     gq = np.column_stack([np.einsum("ma,ma->m", g, qi) for qi in q])
     local = gq.T @ gq
-    dC = reduce.total(local, comm) * kr / float(packing.area)
+    dC = reduce.total(local, solver.op.comm) * kr / float(packing.area)
     residual = max(s.residual for s in sols)
     seconds = time.perf_counter() - t0
     return ResponsePoint(float(ks), float(kr), C, dC, float(residual), seconds, int(iterations), factorised)
