@@ -120,10 +120,11 @@ def static_reason(packing: Packing, coefficients: Coefficients, comm=None) -> st
 
 
 #: relative residual of the loading's PCG (a distributed packing; the direct solve reaches ~1e-15).
-#: The stress is first order in it (times ~sqrt of the preconditioned condition number, 10-30):
-#: measured on the 16k oil-shale packing, 2 ranks, C within 5e-11 of the 1e-10 solve in ~20 %
-#: fewer iterations, against the 2e-4 the loading promises and LAMMPS's force_tol check.
-LOAD_RTOL = 1e-8
+#: The stress LAMMPS measures is first order in it (times ~sqrt of the preconditioned condition
+#: number, 10-30): measured on the 16k oil-shale packing, 2 ranks, C within 4e-8 of the plain
+#: 1e-10 solve (the virial sum against the operator's stress, as at 1e-10) in 24 iterations instead
+#: of 34, against the 2e-4 the loading promises and LAMMPS's force_tol check of every state.
+LOAD_RTOL = 1e-7
 
 
 def solve_states(
