@@ -320,7 +320,11 @@ def test_lammps_error_in_one_load_case_names_stage_and_deck_line(
 
 @pytest.mark.parametrize("ranks", [1, pytest.param(2, marks=pytest.mark.mpi)])
 def test_ctrl_c_at_a_progress_line_then_resume(cache, reference, tmp_path, ranks):
-    """A real SIGINT (what Ctrl-C sends; mpirun forwards it to every rank) at the 3rd load-case line."""
+    """A real SIGINT (what Ctrl-C sends; mpirun forwards it to every rank) at the 3rd load-case line.
+
+    By damped dynamics: the six static verifications of this 600-disk case and the rest of the run
+    take ~0.1 s after that line, so the run could end before the reader saw it (measured: exit 0);
+    each damped relaxation takes hundreds of steps, a window the signal always lands in."""
     from conftest import mpirun_path
 
     make_case(tmp_path)
@@ -338,7 +342,7 @@ def test_ctrl_c_at_a_progress_line_then_resume(cache, reference, tmp_path, ranks
 
     env = dict(os.environ, PYTHONWARNINGS="error")
     proc = subprocess.Popen(
-        command("run", "case.toml", "--out", "part"),
+        command("run", "case.toml", "--solver", "dynamics", "--out", "part"),
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -359,15 +363,16 @@ def test_ctrl_c_at_a_progress_line_then_resume(cache, reference, tmp_path, ranks
         proc.stderr.close()
     assert code == 130, "\n".join(lines[-20:])
     message = [line for line in lines if line.startswith("rve-toolkit")]
+    # the command to continue repeats the options the checkpoint's identity holds (--solver here)
     assert message == [
         "rve-toolkit run: interrupted; completed stages are in part/results.h5; continue with: "
-        "rve-toolkit run case.toml --resume part"
+        "rve-toolkit run case.toml --solver dynamics --resume part"
     ]
     state = ckpt.read_checkpoint(tmp_path / "part" / "results.h5")
     assert 3 <= len(state.runs) < 6 and state.identity["ranks"] == ranks
 
-    d = run("run", "case.toml", "--resume", "part", "--json")
+    d = run("run", "case.toml", "--solver", "dynamics", "--resume", "part", "--json")
     assert d["resumed"] == state.stages
-    # two ranks: a packing of its own (the packing depends on the rank count)
-    ref = reference if ranks == 1 else run("run", "case.toml", "--out", "full", "--json")
+    # the uninterrupted run by the same solver (on two ranks also a packing of its own)
+    ref = run("run", "case.toml", "--solver", "dynamics", "--out", "full", "--json")
     assert rel(d["dem"]["C_raw"], ref["dem"]["C_raw"]) < 1e-12

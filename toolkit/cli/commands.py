@@ -271,7 +271,14 @@ def cmd_run(args) -> int:
     _destination(args, out_dir, names, inputs=_case_inputs(case), comm=comm, option=option)
     store = out_dir / CHECKPOINT_FILE
     found = store.absolute()  # checked in the SIGINT handler, which may run while a deck runs in its folder
-    again = shlex.join(["rve-toolkit", "run", str(args.case), "--resume", str(out_dir)])  # to copy: quoted
+    # to copy (quoted), with the options the checkpoint's identity holds: a resume without them is
+    # refused as another run
+    same = [
+        *(["--particles", str(args.particles)] if args.particles is not None else []),
+        *(["--seed", str(args.seed)] if args.seed is not None else []),
+        *(["--solver", args.solver] if args.solver not in (None, "static") else []),  # not the default
+    ]
+    again = shlex.join(["rve-toolkit", "run", str(args.case), *same, "--resume", str(out_dir)])
 
     def report_interrupt() -> None:
         if is_root():
