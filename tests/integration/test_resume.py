@@ -322,9 +322,11 @@ def test_lammps_error_in_one_load_case_names_stage_and_deck_line(
 def test_ctrl_c_at_a_progress_line_then_resume(cache, reference, tmp_path, ranks):
     """A real SIGINT (what Ctrl-C sends; mpirun forwards it to every rank) at the 3rd load-case line.
 
-    By damped dynamics: the six static verifications of this 600-disk case and the rest of the run
-    take ~0.1 s after that line, so the run could end before the reader saw it (measured: exit 0);
-    each damped relaxation takes hundreds of steps, a window the signal always lands in."""
+    By damped dynamics, so that the command to continue must carry ``--solver dynamics``. The run
+    is started with SIGINT at its default disposition: a suite started as a background job of a
+    non-interactive shell inherits SIGINT ignored, which Python then keeps (it installs its
+    KeyboardInterrupt handler only over the default), and the run would ignore the signal as such
+    a job should (measured: exit 0 in a fresh-clone suite run in the background)."""
     from conftest import mpirun_path
 
     make_case(tmp_path)
@@ -349,6 +351,7 @@ def test_ctrl_c_at_a_progress_line_then_resume(cache, reference, tmp_path, ranks
         text=True,
         env=env,
         start_new_session=True,  # the signal goes to the run only, as a terminal's Ctrl-C would
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as in a terminal (above)
     )
     lines = []
     try:
