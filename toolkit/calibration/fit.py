@@ -361,7 +361,7 @@ def _fit_phases(packing, targets: dict, curve: ResponseCurve, tol: float, comm, 
             name,
             ks,
             *pc.error,
-            family.iterations[float(ks)],
+            point.iterations,
         )
         if err <= tol or solves[name] >= MAX_SOLVES:
             if err > tol:

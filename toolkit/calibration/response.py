@@ -150,7 +150,6 @@ class PointFamily:
         self.packing, self.kb, self.comm = packing, float(kb), comm
         self.anchors: dict[float, object] = {}  # ks -> StaticSolver (factorised)
         self.states: dict[float, np.ndarray] = {}  # ks -> (rows * 3, 3) solved fluctuations
-        self.iterations: dict[float, int] = {}  # ks -> PCG iterations of its solve (0: anchor)
 
     def solver(self, ks: float, kr: float, *, anchor: bool):
         from toolkit.dem.solver import StaticSolver
@@ -167,21 +166,24 @@ class PointFamily:
             self.packing, coefficients, comm=self.comm, rtol=CALIBRATION_RTOL, reuse=self.anchors[near]
         )
 
-    def guess(self, solver, f: np.ndarray, ks: float) -> np.ndarray | None:
-        """The Galerkin first iterate V y, (V^T K V) y = V^T f, V the nearest stored states."""
+    def guess(self, solver, ks: float):
+        """The Galerkin first iterate as a function of the loads f (``solve_many``'s ``guess``):
+        V y, (V^T K V) y = V^T f, V the nearest stored states; None before any state."""
         from toolkit.dem import operator
 
         if not self.states:
             return None
         near = sorted(self.states, key=lambda a: abs(math.log(a / ks)))[:BASIS_POINTS]
-        V = np.column_stack([self.states[a] for a in near])
-        KV = operator.matvec(solver.op, V)
-        comm = solver.op.comm  # None for a whole packing (every rank holds all of it)
-        G = np.asarray(reduce.ordered_total(V.T @ KV, comm), float)
-        b = np.asarray(reduce.ordered_total(V.T @ f, comm), float)
-        # the states may be nearly dependent: a least-squares solve on the well-posed part
-        y = np.linalg.lstsq(0.5 * (G + G.T), b, rcond=1e-12)[0]
-        return V @ y
+
+        def first(f: np.ndarray) -> np.ndarray:  # called by an iterative solve only
+            V = np.column_stack([self.states[a] for a in near])
+            comm = solver.op.comm  # None for a whole packing (every rank holds all of it)
+            G = np.asarray(reduce.ordered_total(V.T @ operator.matvec(solver.op, V), comm), float)
+            b = np.asarray(reduce.ordered_total(V.T @ f, comm), float)
+            # the states may be nearly dependent: a least-squares solve on the well-posed part
+            return V @ np.linalg.lstsq(0.5 * (G + G.T), b, rcond=1e-12)[0]
+
+        return first
 
     def keep(self, ks: float, w: np.ndarray) -> None:
         self.states[float(ks)] = w
@@ -204,7 +206,6 @@ def measure_point(
     point is solved as its notes say: factorised when ``anchor`` (default: when it is the family's
     first point), else preconditioned by the nearest anchor and started from the stored states.
     """
-    from toolkit.dem import operator
     from toolkit.dem.network import bond_modes
     from toolkit.dem.solver import unit_strain
     from toolkit.dem.stress import CASES
@@ -214,11 +215,9 @@ def measure_point(
     factorised = bool(anchor) if anchor is not None else not family.anchors
     solver = family.solver(ks, kr, anchor=factorised)
     strains = [unit_strain(case) for case in CASES]
-    f = np.column_stack([operator.load_vector(solver.op, e) for e in strains])
-    sols = solver.solve_many(strains, guess=family.guess(solver, f, ks))  # the three cases iterate together
+    sols = solver.solve_many(strains, guess=family.guess(solver, ks))  # the three cases iterate together
     family.keep(ks, np.column_stack([s.w.reshape(-1) for s in sols]))
     iterations = max(s.iterations for s in sols)
-    family.iterations[float(ks)] = iterations
     # C_ij as the network's energy bilinear form sum_b q_ib^T K_b q_jb / A of the solved total
     # motions (module notes): equal to the stresses' columns at equilibrium, and its error is
     # second order in the solution's for every entry (the stress of case j dotted into strain i is

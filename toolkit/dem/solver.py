@@ -231,15 +231,17 @@ class StaticSolver:
         """The fluctuation and stress of one strain (exx, eyy, gxy)."""
         return self.solve_many([strain])[0]
 
-    def solve_many(self, strains, guess: np.ndarray | None = None) -> list[Solution]:
+    def solve_many(self, strains, guess=None) -> list[Solution]:
         """:meth:`solve` of every strain; the PCG iterates all of them together (shared products).
 
-        ``guess`` (rows * 3, len(strains)), optional: first iterates of the PCG (a direct solve
-        ignores it).
+        ``guess`` (rows * 3, len(strains)), optional: first iterates of the PCG, or a function of
+        the loads f (rows * 3, len(strains)) that returns them (or None); a direct solve ignores it.
         """
         t0 = time.perf_counter()
         es = [tuple(float(v) for v in np.asarray(e, float).ravel()) for e in strains]
         f = np.column_stack([operator.load_vector(self.op, e) for e in es])
+        if callable(guess):
+            guess = guess(f) if self.iterative else None
         if self.iterative:
             # the true residual of f less its mean force (round-off: K w cannot balance it)
             result = twolevel.pcg(self.op, self.precond, f, self.packing.n, rtol=self.rtol, guess=guess)

@@ -17,7 +17,7 @@ import numpy as np
 from toolkit import elastic
 from toolkit._util import json_number
 
-__all__ = ["CASES", "FullFieldResult", "cross_term"]
+__all__ = ["CASES", "FullFieldResult", "cross_term", "subtract_cross_terms"]
 
 #: Load cases in column order of C: unit E_xx, unit E_yy, unit engineering shear gamma_xy.
 CASES = ("exx", "eyy", "gxy")
@@ -94,10 +94,8 @@ class FullFieldResult:
                 iterations[case], residual[case] = its, part.residual[case]
                 owner[case] = n
                 fields[case] = part.fields.get(case)
-        for ci in owner:
-            for cj in owner:
-                if owner[ci] != owner[cj] and fields[ci] is not None and fields[cj] is not None:
-                    C[CASES.index(ci), CASES.index(cj)] -= cross_term(fields[ci][0], fields[cj][1])
+        apart = [(ci, cj) for ci in owner for cj in owner if owner[ci] != owner[cj]]
+        subtract_cross_terms(C, fields, [(ci, cj) for ci, cj in apart if fields[ci] and fields[cj]])
         return replace(
             first,
             C=C,
@@ -162,6 +160,13 @@ class FullFieldResult:
             out["plane"] = self.plane
         out.update(self.meta)
         return out
+
+
+def subtract_cross_terms(C: np.ndarray, fields: dict, pairs) -> None:
+    """C[i, j] -= :func:`cross_term` (u_i, r_j) for each pair of cases (i, j) in ``pairs``, in place;
+    ``fields`` maps a case to its (u, r)."""
+    for ci, cj in pairs:
+        C[CASES.index(ci), CASES.index(cj)] -= cross_term(fields[ci][0], fields[cj][1])
 
 
 def cross_term(u: np.ndarray, r: np.ndarray) -> float:

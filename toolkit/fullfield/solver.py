@@ -111,7 +111,7 @@ import numpy as np
 import scipy.fft
 
 from toolkit.errors import ConvergenceError, InputError, ParameterError
-from toolkit.fullfield.result import CASES, FullFieldResult, cross_term
+from toolkit.fullfield.result import CASES, FullFieldResult, subtract_cross_terms
 from toolkit.inputs.params import FULLFIELD_TOL_RANGE
 
 __all__ = [
@@ -539,9 +539,7 @@ def _solve_cases(
         C[:, cols] = np.stack([s.mean(axis=(-2, -1)) for s in (sxx, syy, sxy)]) * grid.scale
         r *= grid.scale
         fields = {case: (u[n], r[n]) for n, case in enumerate(order)}
-        for ci in order:
-            for cj in order:
-                C[CASES.index(ci), CASES.index(cj)] -= cross_term(fields[ci][0], fields[cj][1])
+        subtract_cross_terms(C, fields, [(ci, cj) for ci in order for cj in order])
     else:  # every pixel is a void
         its, rel = np.zeros(len(order), dtype=int), np.zeros(len(order))
         C[:, cols] = 0.0
