@@ -13,7 +13,8 @@ Protocol (chosen for speed at equal quality; figures measured on this project's 
 2. **Quench.** Frictionless linear repulsion, ``pair_style gran/hooke 1.0 0 0 0 0 0`` (force =
    overlap, no damping, no friction), relaxed with ``min_style fire`` (``tmax 20``, timestep 0.05
    in reduced units where the mean radius is 1). FIRE uses forces only, so it works with granular
-   styles (which report no energy: ``etol 0``).
+   styles (which report no energy: ``etol 0``). The atoms are sorted spatially every
+   :data:`SORT_EVERY` steps (memory locality: ~0.6 x the time per step, the same statistics).
 3. **Approach to jamming.** A few secant steps in solid fraction (``change_box ... remap`` +
    quench) until the mean contact overlap is ``target_overlap`` (default 5e-4 of the mean radius):
    a force-balanced packing just above jamming.
@@ -47,12 +48,33 @@ from toolkit.packing.model import Packing
 from toolkit.tagging import network_stats
 
 __all__ = [
+    "PROTOCOL",
     "PackingStats",
     "make_packing",
     "bond_pairs",
 ]
 
 log = logging.getLogger(__name__)
+
+#: spatial sort of the atoms every this many steps (LAMMPS bins of half the neighbour cutoff). The
+#: insertion creates the disks in random order, so without it neighbours lie far apart in memory.
+#: Measured on the oil-shale case, 16,000 disks, 2 ranks, seeds 1-5 run one after the other (mean
+#: +- sample sd): 1.8-2.6 ms per FIRE step sorted against 2.9-4.6 unsorted, packing 8.7 +- 1.7 s
+#: against 16.3 +- 4.8 s, and the same network: FIRE steps 3,939 +- 780 against 4,584 +- 1,100,
+#: bonds per disk 4.166 +- 0.006 against 4.169 +- 0.008, rattlers 1.35 +- 0.13 % against
+#: 1.37 +- 0.14 %, single-phase response of the largest cluster (``measure_point``, ks 0.3,
+#: kb 1/3) k / Kr 0.4876 +- 0.0017 against 0.4881 +- 0.0019, mu / Kr 0.2844 +- 0.0008 against
+#: 0.2847 +- 0.0008. Sorting is deterministic, so a seed and rank count still give one packing;
+#: the forces are summed in another order, so it is not the unsorted packing of that seed.
+SORT_EVERY = 100
+
+#: what the packing's meta calls the protocol; part of the packing cache's key (another protocol,
+#: another packing of the same seed)
+PROTOCOL = (
+    "random overlapping insertion; FIRE quench of gran/hooke repulsion, atoms sorted every "
+    f"{SORT_EVERY} steps; "
+    "secant in fraction; uniform shrink; gap bonding"
+)
 
 
 @dataclass(frozen=True)
@@ -245,8 +267,7 @@ def _meta(spec: PackingSpec, stats: PackingStats, packing: Packing, comm) -> dic
         "bond_tolerance": float(spec.bond_tolerance),
         "target_overlap": float(spec.target_overlap),
         "ftol": float(spec.ftol),
-        "protocol": "random overlapping insertion; FIRE quench of gran/hooke repulsion; secant in fraction; "
-        "uniform shrink; gap bonding",
+        "protocol": PROTOCOL,
         "mpi_ranks": reduce.size(comm),
         "toolkit_version": __version__,
         "lammps_version": _lammps_version(),
@@ -277,7 +298,7 @@ def _setup(eng, seed: int, n: int, radii: tuple[float, float], lx: float, ly: fl
             "dimension 2",
             "boundary p p p",
             "atom_style sphere",
-            "atom_modify map array sort 0 0.0",
+            f"atom_modify map array sort {SORT_EVERY} 0.0",
             f"comm_modify vel yes cutoff {reach + SKIN!r}",
             f"region cell block 0 {lx!r} 0 {ly!r} -0.5 0.5",
             "create_box 1 cell",

@@ -108,6 +108,7 @@ def packing_cache_path(spec, folder: Path) -> Path:
     key = dict(vars(spec))
     key["size"] = list(spec.size)
     key["toolkit"] = __version__
+    key["protocol"] = generate.PROTOCOL  # another protocol makes another packing of the seed
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     return folder / f"packing-{digest}.h5"
 

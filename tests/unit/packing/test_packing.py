@@ -123,16 +123,25 @@ def test_insertion_stream_in_chunks_equals_the_one_shot_draws(n, chunk):
     assert (r_max, r_mean, sum_r2) == (radius.max(), radius.mean(), np.sum(radius**2))
 
 
-def test_serial_packing_identical_to_the_whole_array_insertion(pack2k):
-    import hashlib
+def test_serial_packing_identical_to_the_whole_array_insertion(pack2k, monkeypatch):
+    from toolkit.packing import generate
 
-    # digest of (x, y, radius, bonds) of SPEC2K made by commit 7524a03 (every rank drew all N disks and
-    # passed them to create_atoms); this wheel (lammps 2025.7.22.4.0) and numpy 2.4: re-derive on a change
-    digest = hashlib.sha256()
-    for name in ("x", "y", "radius", "bonds"):
-        digest.update(np.ascontiguousarray(getattr(pack2k, name)).tobytes())
-    assert digest.hexdigest()[:16] == "84179b2da4c6a174"
-    assert pack2k.meta["stats"]["steps"] == 2596
+    def whole_array_insertion(eng, seed, n, radii, cell):
+        # the insertion before the chunked stream (commit 7524a03): every rank draws all n disks,
+        # radii then centres, and passes them all to one create_atoms, which keeps its own
+        rng = np.random.default_rng(seed)
+        radius = rng.uniform(radii[0], radii[1], n)
+        pos = rng.uniform(0.0, 1.0, (n, 2)) * cell
+        xyz = np.column_stack([pos, np.zeros(n)]).ravel()
+        eng.create_atoms(list(range(1, n + 1)), [1] * n, xyz.tolist())
+        ids = np.asarray(eng.atom_array("id", rows=eng.nlocal()), np.int64)
+        eng.atom_array("radius", rows=eng.nlocal())[:] = radius[ids - 1]
+
+    monkeypatch.setattr(generate, "_create_disks", whole_array_insertion)
+    reference = make_packing(SPEC2K)
+    for name in ("x", "y", "radius", "bonds"):  # bit for bit: the same atoms in the same order
+        assert np.array_equal(getattr(pack2k, name), getattr(reference, name)), name
+    assert pack2k.meta["stats"]["steps"] == reference.meta["stats"]["steps"]
 
 
 def test_bonding_statistics(pack2k):
