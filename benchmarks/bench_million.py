@@ -94,6 +94,10 @@ def main(argv: list[str] | None = None) -> int:
     from toolkit.tagging import tag_packing
 
     comm = mpi_comm()
+    if comm.Get_rank() != 0:  # under MPI only rank 0 prints (the calibration's warnings too)
+        import warnings
+
+        warnings.simplefilter("ignore")
     case = load_case(CASE)
     pmap = case_phase_map(case)
     seconds: dict[str, float] = {}
@@ -212,6 +216,10 @@ def full_loading(tagged, coefficients, case, comm, seconds, memory, report, args
         C_GPa=(np.asarray(dem.C_sym) / 1e9).round(4).tolist(),
         protocol=dem.meta["protocol"],
         static_solver=dem.meta.get("static"),
+        # the loading's other parts: run folder (dynamics plan, data file, decks) and LAMMPS's set-up
+        # (read_data and the reference state), s
+        seconds_run_folder=dem.meta["seconds_run_folder"],
+        seconds_lammps_setup=dem.meta["seconds_setup"],
         peak_memory_mib_per_rank=memory,
     )
     return 0

@@ -124,7 +124,9 @@ def plan_dynamics(
     return _plan(packing, ends, k, ends_vectors(packing, ends), protocol)
 
 
-def _plan(packing: Packing, ends: BondEnds, k: np.ndarray, vectors, protocol: LoadProtocol) -> Dynamics:
+def _plan(
+    packing: Packing, ends: BondEnds, k: np.ndarray, vectors, protocol: LoadProtocol, stiffness=None
+) -> Dynamics:
     comm = ends.comm
     d, L = vectors
     atom_type, n_types, _ = packing_types(packing, comm)
@@ -155,7 +157,7 @@ def _plan(packing: Packing, ends: BondEnds, k: np.ndarray, vectors, protocol: Lo
     masses = np.where(c_bonded > 0, s_local / np.maximum(c_bonded, 1), default)
     m = masses[t0]
     inertia = 0.5 * m * r**2
-    net = Network(packing, ends, d, k, m, inertia)
+    net = Network(packing, ends, d, k, m, inertia, stiffness=stiffness)
     bound = float(np.sqrt(net.gershgorin()))
     omega = lanczos_omega(net, packing, bound)
     dt = protocol.dt_safety * 2.0 / omega
@@ -175,13 +177,16 @@ def _plan(packing: Packing, ends: BondEnds, k: np.ndarray, vectors, protocol: Lo
 
 
 def system_settings(
-    packing: Packing, coefficients: Coefficients, protocol: LoadProtocol, *, comm=None
+    packing: Packing, coefficients: Coefficients, protocol: LoadProtocol, *, comm=None, operator=None
 ) -> tuple:
     """(SystemSettings, Dynamics) for ``packing`` with ``coefficients`` under ``protocol``.
 
     Collective for a distributed packing (bond lengths and sums are reductions over ranks).
+    ``operator``: the static solver's :class:`~toolkit.dem.operator.StaticOperator` of the same
+    packing and coefficients, whose bond ends, stiffnesses and assembled K the plan then uses
+    instead of building them again.
     """
-    ends = BondEnds(packing, comm)
+    ends = operator.ends if operator is not None and operator.ends is not None else BondEnds(packing, comm)
     comm = ends.comm
     atom_type, n_types, names = packing_types(packing, comm)
     bond_types = coefficients.for_packing(names)
@@ -193,10 +198,13 @@ def system_settings(
         labels, atom_labels = [f"{only}-{only}"], [only]
     if not packing.n_bonds:
         raise InputError("packing has no bonds: nothing to load")
-    k = bond_k(packing, bond_types, ends=ends)
-    vectors = ends_vectors(packing, ends)
+    if operator is None:
+        k, vectors, stiffness = bond_k(packing, bond_types, ends=ends), ends_vectors(packing, ends), None
+    else:
+        k, stiffness = operator.k, (operator.blocks, operator.K)
+        vectors = (operator.d, np.hypot(operator.d[:, 0], operator.d[:, 1]))
     L = vectors[1]
-    dyn = _plan(packing, ends, k, vectors, protocol)
+    dyn = _plan(packing, ends, k, vectors, protocol, stiffness)
     l_max = float(reduce.maximum(float(L.max(initial=0.0)), comm))
     sums = np.array([np.sum(k[:, 0] * L), np.sum(0.5 * (k[:, 0] + k[:, 1]) * L**2)])
     kl_sum, e_scale = reduce.ordered_total(sums, comm)

@@ -196,6 +196,17 @@ def block_matrix(H: np.ndarray, i: np.ndarray, s: np.ndarray, n: int):
     return sparse.bsr_matrix((data, col[order], indptr), shape=(3 * n, 3 * n))
 
 
+def _scaled(K, w: np.ndarray):
+    """diag(w) K diag(w) for the 3 x 3 block-sparse ``K`` of :func:`block_matrix` (same pattern)."""
+    import scipy.sparse as sparse
+
+    K = sparse.bsr_matrix(K, blocksize=(3, 3))
+    w3 = w.reshape(-1, 3)
+    rows = np.repeat(np.arange(len(K.indptr) - 1), np.diff(K.indptr))
+    data = K.data * w3[rows][:, :, None] * w3[K.indices][:, None, :]
+    return sparse.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
+
+
 class Network:
     """M^-1/2 K M^-1/2 of this rank's bonds: blocks (M, 6, 6) on own-or-ghost DOFs (3 per disk).
 
@@ -204,7 +215,12 @@ class Network:
     sends those into remote rows to their owners (one scatter_add).
     """
 
-    def __init__(self, packing: Packing, ends: BondEnds, d: np.ndarray, k: np.ndarray, mass, inertia):
+    def __init__(
+        self, packing: Packing, ends: BondEnds, d: np.ndarray, k: np.ndarray, mass, inertia, *, stiffness=None
+    ):
+        # ``stiffness``: (blocks (M, 6, 6), K) of these bonds on these ends, as the static solver's
+        # operator holds them (toolkit.dem.operator.assemble: the same bond_stiffness_matrices and
+        # block_matrix), scaled here instead of built again (at 10^6 disks 5-6 s of the plan)
         if not packing.n_bonds:
             raise InputError("packing has no bonds: nothing to load")
         self.ends, self.rows = ends, packing.rows
@@ -212,10 +228,11 @@ class Network:
         i, s = ends.i, ends.slot
         self.dof = np.column_stack([3 * i, 3 * i + 1, 3 * i + 2, 3 * s, 3 * s + 1, 3 * s + 2])
         wd = w[self.dof]
-        self.H = bond_stiffness_matrices(d, k) * wd[:, :, None] * wd[:, None, :]
+        H = bond_stiffness_matrices(d, k) if stiffness is None else stiffness[0]
+        self.H = H * wd[:, :, None] * wd[:, None, :]
         self.size = 3 * (self.rows + len(ends.ghosts))
         self.flat = self.dof.ravel()
-        self.matrix = self._blocks(i, s)
+        self.matrix = self._blocks(i, s) if stiffness is None else _scaled(stiffness[1], w)
 
     def _blocks(self, i: np.ndarray, s: np.ndarray):
         """The 3 x 3 block-sparse matrix of the bonds on own-or-ghost disks (:func:`block_matrix`)."""

@@ -59,6 +59,7 @@ def write_run_folder(
     protocol: LoadProtocol,
     *,
     comm=None,
+    operator=None,
 ):
     """Write load.lmp, relax.lmp (+ relax_start, relax_stage), packing.data, system.lmp, run_lmp.sh.
 
@@ -66,6 +67,9 @@ def write_run_folder(
     distributed first): the dynamics are planned together, the data file is streamed through
     rank 0 (:func:`~toolkit.lammps.datafile.write_data`), rank 0 writes the small files, and an
     error on rank 0 is raised on every rank. Without ``comm`` the caller writes everything.
+
+    ``operator``: the static solver's operator of this packing and coefficients, if there is one
+    (:func:`~toolkit.dem.dynamics.system_settings` plans with it instead of assembling again).
 
     Returns the :class:`~toolkit.dem.dynamics.Dynamics` used (the same on every rank).
     """
@@ -75,7 +79,7 @@ def write_run_folder(
     folder = Path(folder)
     error = None
     # the settings first: a bad input (coefficients missing a phase) leaves no folder behind
-    settings, dyn = dynamics.system_settings(packing, coefficients, protocol, comm=comm)
+    settings, dyn = dynamics.system_settings(packing, coefficients, protocol, comm=comm, operator=operator)
     if root:
         try:
             folder.mkdir(parents=True, exist_ok=True)

@@ -87,7 +87,11 @@ nodes on the loaded machine (blocks 292 s), its solve 0.26 x the blocks' per app
 blocks (40 -> 56 at 12.5k-disk blocks, 241k): at 241k 12.5k-disk blocks do not pay, at 1M
 (48k-disk blocks at max_rows 50k) 25k ones do: the whole ``bench_million.py --full`` loading
 287.8 s against 302.1 s (solver 6.1 s assemble, 79.5 s blocks + coarse, 139.0 s solve; 3.3 GiB
-per rank), hence ``max_rows = 25000`` (the 16k packing keeps one block per rank).
+per rank), hence ``max_rows = 25000`` then. Measured again at 1M with the rest fixed (session of
+2026-12-17 evening, quiet machine): blocks of 12.5k disks factorise in 41.5 s against 57.5 s at
+25k, in 35-38 iterations (25k: 36-39), so ``max_rows = 12500`` (the 16k packing keeps one block
+per rank; at 241k the 12.5k blocks cost iterations, as the table says, and it stays one of the
+measured trade-offs rather than a rule).
 """
 
 from __future__ import annotations

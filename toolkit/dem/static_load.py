@@ -75,11 +75,15 @@ class StaticStates:
         (case, signed strain) -> :class:`~toolkit.dem.solver.Solution`.
     seconds : dict
         The solver's own (assemble, factorise, solve), s.
+    operator : StaticOperator or None
+        The solver's operator (K and the bond blocks), for the run folder's dynamics plan to use
+        instead of assembling them again; the caller drops it once the folder is written.
     """
 
     packing: Packing
     solutions: dict
     seconds: dict
+    operator: object = None
     verify_seconds: float = 0.0
     fallbacks: int = 0
     residuals: list = field(default_factory=list)
@@ -120,11 +124,13 @@ def static_reason(packing: Packing, coefficients: Coefficients, comm=None) -> st
 
 
 #: relative residual of the loading's PCG (a distributed packing; the direct solve reaches ~1e-15).
-#: The stress LAMMPS measures is first order in it (times ~sqrt of the preconditioned condition
-#: number, 10-30): measured on the 16k oil-shale packing, 2 ranks, C within 4e-8 of the plain
-#: 1e-10 solve (the virial sum against the operator's stress, as at 1e-10) in 24 iterations instead
-#: of 34, against the 2e-4 the loading promises and LAMMPS's force_tol check of every state.
-LOAD_RTOL = 1e-7
+#: What LAMMPS measures of the solved state does not see it below 1e-5: on the 16k oil-shale
+#: packing, 2 ranks, the loading's C differs from the 1e-10 solve's by 1.2e-7 / 8.0e-8 / 1.0e-7 of
+#: max |C| at 1e-7 / 1e-6 / 1e-5, and LAMMPS's residual force stays 1.74e-4 at every rtol (the
+#: bonds' nonlinearity at 1e-4 strain, not the solve); on a tagged 300 x 300 lattice at 1000:1
+#: (bench_static_mpi.py) the operator's C moves by 2.5e-7 of max |C| at 1e-5, in 21 iterations
+#: instead of 42-45 at 1e-10 and 25-27 at 1e-6. The loading promises 2e-4.
+LOAD_RTOL = 1e-5
 
 
 def solve_states(
@@ -157,7 +163,7 @@ def solve_states(
     finite = reduce.minimum(float(all(np.isfinite(s.w).all() for s in solutions.values())), comm)
     if not finite:
         return None, "the static solve gave a non-finite state (a singular network)"
-    return StaticStates(packing, solutions, dict(solver.seconds)), None
+    return StaticStates(packing, solutions, dict(solver.seconds), operator=solver.op), None
 
 
 def _scaled(sol, factor: float):

@@ -121,12 +121,15 @@ def effective_tensor(
     folder = temporary_folder(comm) if temporary else Path(out)
     t0 = time.perf_counter()
     try:
-        dyn = write_run_folder(folder, packing, coefficients, protocol, comm=comm)
+        operator = states.operator if states is not None else None
+        dyn = write_run_folder(folder, packing, coefficients, protocol, comm=comm, operator=operator)
     except BaseException:
         if temporary:
             remove_folder(folder, comm)
         raise
     folder_seconds = time.perf_counter() - t0
+    if states is not None:
+        states.operator = None  # its memory back before LAMMPS reads the packing
     t0 = time.perf_counter()
     plan = _Plan(packing, coefficients, folder, protocol, dyn, cases, done, comm)
     runs, setup_seconds = _load_cases(plan, states, progress, temporary=temporary)

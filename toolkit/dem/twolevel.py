@@ -67,8 +67,10 @@ class Options:
     Attributes
     ----------
     max_rows : int
-        Largest block-Jacobi sub-block, disks (1M lattice, 2 ranks: 25k against 50k, loading
-        287.8 s against 302.1 s; the factorisation per disk grows with the block, the solve not).
+        Largest block-Jacobi sub-block, disks. The factorisation per disk grows with the block,
+        the iterations barely fall: 1M lattice at 1000:1, 2 ranks (``bench_static_mpi.py``), block
+        factorisations 57.5 / 41.5 / 37.9 s at 25k / 12.5k / 6k disks, iterations 36-39 / 35-38 /
+        45-48 (25k and 6k at rtol 1e-7, 12.5k at 1e-6), solve 107 / 74 / 121 s.
     split : str
         ``"geometric"`` (recursive coordinate bisection of the rank's disks) or ``"index"``
         (consecutive rows).
@@ -92,7 +94,7 @@ class Options:
         Use the coarse level at all (False: block-Jacobi alone, for measurements).
     """
 
-    max_rows: int = 25_000
+    max_rows: int = 12_500
     split: str = "geometric"
     spacing: float = 4.0
     max_nodes: int = 32_768

@@ -181,6 +181,22 @@ def test_disks_outside_the_bonded_cluster_are_relaxed_by_dynamics():
 
 
 @pytest.mark.lammps
+def test_the_dynamics_plan_from_the_solvers_operator_is_the_plan_built_anew(pack, coeffs):
+    from toolkit.dem import dynamics, operator
+
+    protocol = LoadProtocol()
+    settings, dyn = dynamics.system_settings(pack, coeffs, protocol)
+    shared, dyn_shared = dynamics.system_settings(pack, coeffs, protocol, operator=operator.assemble(pack, coeffs))
+    # the same stiffness scaled by the same masses: the Lanczos top frequency agrees to rounding
+    # (its 2e-3 stopping test is applied to the same iterates, summed in another order)
+    assert dyn_shared.omega_max == pytest.approx(dyn.omega_max, rel=1e-12)
+    assert dyn_shared.omega_bound == pytest.approx(dyn.omega_bound, rel=1e-12)
+    assert dyn_shared.timestep == pytest.approx(dyn.timestep, rel=1e-12)
+    assert dyn_shared.masses == pytest.approx(dyn.masses, rel=1e-12)
+    assert shared.kl_mean == pytest.approx(settings.kl_mean, rel=1e-12)
+    assert shared.pair_cutoff == pytest.approx(settings.pair_cutoff, rel=1e-12)
+
+
 def test_run_folder_of_a_static_run_reproduces_its_stress_with_lmp(tmp_path, pack, coeffs, static):
     """``lmp -in load.lmp`` of the folder (plain damped dynamics) stops within 2 tol of the norm of
     the static stress: the deck's criterion estimates its remaining change below tol."""
