@@ -243,8 +243,10 @@ class Network:
         own = 3 * self.rows
         if self.ends.comm is None:
             return z[:own]
-        e = self.ends
-        return z[:own] + blocks.scatter_add(e.comm, e.dof_offsets(), e.ghost_dofs(), z[own:], own)
+        # the ends' fixed Halo (one Alltoallv of the ghost rows), not a scatter_add that works the
+        # pattern out again on every one of the Lanczos products
+        ghosts = np.ascontiguousarray(z[own:]).reshape(-1, 3)
+        return z[:own] + self.ends.halo.add_back(ghosts, self.rows).reshape(own)
 
     def matvec(self, x: np.ndarray) -> np.ndarray:
         """H x for x this rank's DOFs (3 rows,) (collective)."""
