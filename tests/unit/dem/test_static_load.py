@@ -186,7 +186,8 @@ def test_the_dynamics_plan_from_the_solvers_operator_is_the_plan_built_anew(pack
 
     protocol = LoadProtocol()
     settings, dyn = dynamics.system_settings(pack, coeffs, protocol)
-    shared, dyn_shared = dynamics.system_settings(pack, coeffs, protocol, operator=operator.assemble(pack, coeffs))
+    op = operator.assemble(pack, coeffs)
+    shared, dyn_shared = dynamics.system_settings(pack, coeffs, protocol, operator=op)
     # the same stiffness scaled by the same masses: the Lanczos top frequency agrees to rounding
     # (its 2e-3 stopping test is applied to the same iterates, summed in another order)
     assert dyn_shared.omega_max == pytest.approx(dyn.omega_max, rel=1e-12)
