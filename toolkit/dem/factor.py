@@ -33,7 +33,7 @@ import scipy.sparse as sp
 
 from toolkit.errors import ToolkitError
 
-__all__ = ["SingularOperator", "Cholesky", "cholesky"]
+__all__ = ["SingularOperator", "Cholesky", "SupernodalCholesky", "cholesky"]
 
 
 class SingularOperator(ToolkitError, RuntimeError):
@@ -66,6 +66,60 @@ class Cholesky:
         return x
 
 
-def cholesky(A) -> Cholesky:
-    """The Cholesky factor of the sparse SPD matrix ``A`` (:class:`SingularOperator` if it is not)."""
-    return Cholesky(A)
+class SupernodalCholesky:
+    """CHOLMOD's supernodal LL^T with OpenBLAS (through cvxopt); :meth:`solve` takes (n,) or (n, k).
+
+    For a matrix factorised once and solved a few times per iteration whose fronts are large: the
+    two-level preconditioner's coarse matrix (a periodic 25-point stencil, 2 DOFs per node), every
+    rank. Measured on the 1M lattice's coarse matrix (30,294 nodes, 60,586 DOFs, 2.8M nonzeros),
+    two processes at once as under ``mpirun -np 2``: factorisation 2.1 s (+0.45 s to hand the
+    matrix over) against 17.3 s for cholespy's simplicial one; a solve of 3 columns 0.19 s against
+    0.074 s (cvxopt solves one column at a time), so ~20 PCG iterations give back ~2.4 s of the
+    15 s. For the block-Jacobi blocks (solved three columns at a time every iteration, smaller
+    fronts) the simplicial :class:`Cholesky` stays the faster: a 12.5k-disk block factorises 3-6x
+    faster here but solves 3x slower, and the solves dominate.
+    """
+
+    def __init__(self, A):
+        import cvxopt
+        import cvxopt.cholmod as cholmod
+
+        lower = sp.tril(sp.csc_matrix(A)).tocoo()
+        self.shape = lower.shape
+        n = lower.shape[0]
+        M = cvxopt.spmatrix(
+            cvxopt.matrix(np.ascontiguousarray(lower.data, float)),
+            cvxopt.matrix(lower.row.astype(np.int64)),
+            cvxopt.matrix(lower.col.astype(np.int64)),
+            size=(n, n),
+        )
+        saved = dict(cholmod.options)
+        cholmod.options["supernodal"] = 2  # always supernodal (CHOLMOD's default picks by flops)
+        try:
+            self._factor = cholmod.symbolic(M, uplo="L")
+            cholmod.numeric(M, self._factor)
+        except ArithmeticError as exc:  # cvxopt: the column where it is not positive definite
+            raise SingularOperator(
+                f"singular stiffness matrix (not positive definite at column {exc})"
+            ) from None
+        finally:
+            cholmod.options.clear()
+            cholmod.options.update(saved)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        import cvxopt
+        import cvxopt.cholmod as cholmod
+
+        b = np.asarray(b, float)
+        X = cvxopt.matrix(np.asfortranarray(b.reshape(b.shape[0], -1)))
+        cholmod.solve(self._factor, X)
+        return np.array(X).reshape(b.shape)
+
+
+def cholesky(A, *, supernodal: bool = False) -> Cholesky | SupernodalCholesky:
+    """The Cholesky factor of the sparse SPD matrix ``A`` (:class:`SingularOperator` if it is not).
+
+    ``supernodal``: :class:`SupernodalCholesky` (a large-front matrix factorised once), else the
+    simplicial :class:`Cholesky` (fast multi-column solves).
+    """
+    return SupernodalCholesky(A) if supernodal else Cholesky(A)

@@ -124,13 +124,15 @@ def static_reason(packing: Packing, coefficients: Coefficients, comm=None) -> st
 
 
 #: relative residual of the loading's PCG (a distributed packing; the direct solve reaches ~1e-15).
-#: What LAMMPS measures of the solved state does not see it below 1e-5: on the 16k oil-shale
-#: packing, 2 ranks, the loading's C differs from the 1e-10 solve's by 1.2e-7 / 8.0e-8 / 1.0e-7 of
-#: max |C| at 1e-7 / 1e-6 / 1e-5, and LAMMPS's residual force stays 1.74e-4 at every rtol (the
-#: bonds' nonlinearity at 1e-4 strain, not the solve); on a tagged 300 x 300 lattice at 1000:1
-#: (bench_static_mpi.py) the operator's C moves by 2.5e-7 of max |C| at 1e-5, in 21 iterations
-#: instead of 42-45 at 1e-10 and 25-27 at 1e-6. The loading promises 2e-4.
-LOAD_RTOL = 1e-5
+#: The stress LAMMPS measures of the solved state moves about linearly with it, far below what the
+#: loading promises (2e-4 of max |C|). Measured against a 1e-10 solve: the 16k oil-shale packing,
+#: 2 ranks, the loading's C (LAMMPS's virial) differs by 1.1e-7 / 1.4e-7 / 6.8e-7 / 2.5e-6 of max |C|
+#: at 1e-5 / 3e-5 / 1e-4 / 3e-4, LAMMPS's residual force 1.74e-4 at 1e-10 and 1e-5 (the bonds'
+#: nonlinearity at 1e-4 strain, not the solve), 1.85e-4 at 1e-4, 2.5e-4 at 3e-4 (force_tol 1e-2);
+#: a tagged 300 x 300 lattice at 1000:1 (bench_static_mpi.py, the operator's C): 3.2e-6 at 1e-4,
+#: 2.5e-7 at 1e-5, in 16 / 21 iterations instead of 45-47 at 1e-10. 1e-4 keeps 60x margin on the
+#: promise at that contrast; at 10^6 disks each iteration is ~2.5 s of the loading.
+LOAD_RTOL = 1e-4
 
 
 def solve_states(

@@ -306,7 +306,7 @@ class CoarseSpace:
         self.dropped = nodes - len(kept) // 2
         self._free = kept[2:]  # the first kept node pinned (the coarse translations)
         t2 = time.perf_counter()
-        self._lu = cholesky(self.matrix[self._free][:, self._free])
+        self._lu = cholesky(self.matrix[self._free][:, self._free], supernodal=True)  # factor.py notes
         #: set-up seconds: P and this rank's P^T K P, the sum over the ranks, the factorisation
         self.seconds = {"galerkin": t1 - t0, "total": t2 - t1, "factorise": time.perf_counter() - t2}
         self.P = P[: op.size].tocsr()
