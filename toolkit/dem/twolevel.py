@@ -79,7 +79,8 @@ class Options:
     max_nodes : int
         Largest coarse grid, nodes. The iterations grow about linearly with the spacing (measured
         on the tagged lattice at 1000:1, 241k disks: 40 / 54 / 77 at 4 / 5.5 / 7.8 diameters), the
-        coarse factorisation (CHOLMOD, every rank) as nodes^1.5 (8 CPU-s at 15.6k nodes): 32,768
+        coarse factorisation (CHOLMOD, every rank; simplicial) as nodes^1.5 (8 CPU-s at 15.6k nodes; the
+        supernodal factor used since takes 2.1 s at 30.3k, :mod:`toolkit.dem.factor`): 32,768
         keeps 4 diameters up to ~500k disks and ~5.6 at 10^6 (module notes of
         :mod:`toolkit.dem.solver`).
     rotation : bool
