@@ -21,8 +21,9 @@ Distributed packings
 --------------------
 Every function takes a whole packing or this rank's block of a distributed one
 (:mod:`toolkit.mpi.blocks`) and the same code serves both: per-disk arrays are this rank's rows,
-per-bond arrays this rank's bonds, the remote end of a bond is read with ``blocks.fetch`` and sums
-into it go back with ``blocks.scatter_add``. Whole packings make no collective call (``comm`` is
+per-bond arrays this rank's bonds, the remote end of a bond is read and sums into it go back through
+the bond ends' fixed exchange pattern (``BondEnds.halo``, :class:`toolkit.mpi.blocks.Halo`: one
+``Alltoallv`` per exchange). Whole packings make no collective call (``comm`` is
 not used). The Lanczos reductions are in rank order, so every rank takes the same decisions; no
 per-disk or per-bond array is gathered on one rank.
 """
@@ -212,7 +213,7 @@ class Network:
 
     The matrix-vector product of the whole network is distributed: each rank applies its bonds'
     blocks to its own entries and its ghosts' (one fetch), keeps the sums into its own rows and
-    sends those into remote rows to their owners (one scatter_add).
+    sends those into remote rows to their owners (one exchange through the ends' Halo).
     """
 
     def __init__(
