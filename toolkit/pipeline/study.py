@@ -5,7 +5,9 @@ compares every setting with two references: the finest setting of the study (lar
 tightest tolerance, mean over its seeds) and the full-field FFT stiffness of the pixel image with
 the case's target moduli (computed once, the quantity ``run_case`` reports as ``fullfield``).
 :func:`write_study` writes ``study.json``, ``study.csv`` (one line per setting), ``study_runs.csv``
-(one line per run) and ``study.png`` (error against wall time) into a study folder.
+(one line per run) and ``study.png`` (error against wall time) into a study folder. The N -> infinity
+extrapolation of the settings (the tensor's limit, its error against the FFT tensor, the packing size
+a target error takes) is :mod:`toolkit.pipeline.extrapolate`'s; this module only calls it.
 
 Units: moduli and tensor entries in Pa (2D, per unit thickness, the case's plane interpretation),
 Voigt (xx, yy, xy) with engineering shear; times in s (wall clock); errors and spreads are
@@ -32,6 +34,7 @@ from toolkit.inputs.case import Case
 from toolkit.inputs.params import SEED_MAX, TOL_RANGE, TOL_WHY, check_number, check_particles, check_seed
 from toolkit.mpi import reduce
 from toolkit.mpi.ranks import say
+from toolkit.pipeline import extrapolate
 from toolkit.pipeline.outputs import tensor_error
 from toolkit.pipeline.preflight import case_fractions, case_phase_map, preflight
 
@@ -192,6 +195,10 @@ class StudyResult:
         ``"particles"``, ``"tolerances"`` and ``"seeds"`` of the study.
     seconds : float
         Wall time of the whole study (s).
+    meta : dict
+        ``"versions"``, ``"ranks"``.
+    extrapolation : dict or None
+        :func:`toolkit.pipeline.extrapolate.study_extrapolation` of the settings.
     """
 
     case: Case
@@ -201,14 +208,18 @@ class StudyResult:
     grid: dict
     seconds: float
     meta: dict = field(default_factory=dict)
+    extrapolation: dict | None = None
 
     def to_dict(self) -> dict:
         """``study.json``: JSON-ready (no NaN; None where a value does not exist).
 
         Keys: ``grid`` (particles, tolerances, seeds); ``references`` (``fullfield``: the FFT
         result's dictionary, ``finest``: particles, tol, seeds, C, k, mu); ``settings`` and
-        ``runs`` (below); ``versions``, ``ranks``, ``seconds`` (study wall time, s) and
-        ``case_text`` (the case file verbatim).
+        ``runs`` (below); ``extrapolation`` (N -> infinity of the settings at the tightest
+        tolerance: the fitted limit of each entry with its 1-sigma, the order p, the limit's error
+        against the FFT tensor and the packing size and time to reach 5, 3 and 1 %; keys in
+        :func:`toolkit.pipeline.extrapolate.study_extrapolation`); ``versions``, ``ranks``,
+        ``seconds`` (study wall time, s) and ``case_text`` (the case file verbatim).
 
         A run: ``particles`` (requested), ``n_generated``, ``n_realized`` (disks kept after
         tagging), ``seed``, ``tol``, ``time`` (s per stage of ``run_case``: image, packing,
@@ -239,6 +250,7 @@ class StudyResult:
             "references": self.references,
             "settings": self.settings,
             "runs": self.runs,
+            "extrapolation": self.extrapolation,
             "seconds": self.seconds,
             **self.meta,
             "case_text": self.case.text,
@@ -335,7 +347,10 @@ def run_study(
     }
     grid = {"particles": particles, "tolerances": tolerances, "seeds": seed_list}
     meta = {"versions": _versions(__version__), "ranks": reduce.size(comm)}
-    return StudyResult(case, runs, settings, references, grid, time.perf_counter() - t_all, meta)
+    ex = extrapolate.study_extrapolation(
+        settings, runs, C_fft=ff["C"] if ff is not None else None, ranks=meta["ranks"]
+    )
+    return StudyResult(case, runs, settings, references, grid, time.perf_counter() - t_all, meta, ex)
 
 
 def _run_all(case: Case, combos: list[tuple], *, cache, comm, report, t_all: float) -> list[dict]:
@@ -684,11 +699,13 @@ def format_table(d: dict) -> str:
         "calibration added back; sprd: seed-to-seed std / mean; vsFine C, vsFFT C: ||C - C_ref|| / ||C_ref||"
     )
     lines.append(f"study wall time {d['seconds']:.1f} s")
-    return "\n".join(lines)
+    block = extrapolate.table_lines(d.get("extrapolation"))
+    return "\n".join(lines + ([""] + block if block else []))
 
 
 def plot_study(d: dict, path: Path) -> bool:
-    """``study.png``: error against wall time per setting, log-log, seed spread as error bars.
+    """``study.png``: error against wall time per setting, log-log, seed spread as error bars; the
+    extrapolated error against the FFT tensor over the modelled time per run, with its limit.
 
     ``d`` is the ``study.json`` dictionary. Returns False (and warns once) when matplotlib is not
     installed; then nothing is written.
@@ -742,6 +759,7 @@ def plot_study(d: dict, path: Path) -> bool:
             plotted = True
             for ti, ei, ni in zip(t, e, n, strict=True):
                 ax.annotate(f"{ni}", (ti, ei), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    plotted = extrapolate.draw(ax, d.get("extrapolation")) or plotted
     if plotted:
         ax.set_xscale("log")
         ax.set_yscale("log")

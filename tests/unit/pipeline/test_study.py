@@ -107,6 +107,11 @@ def test_files_exist_and_hold_the_whole_grid(study, data):
         assert set(r["steps"]) == {"exx", "eyy", "gxy"} and max(r["steps"].values()) == 0
     # every run calibrates on its own packing (issue 17): nothing of it is cached
     assert [r["calibration_cached"] for r in data["runs"]] == [False, False, False, False]
+    # the N -> infinity block (toolkit.pipeline.extrapolate; its numerics tested on synthetic data):
+    # two sizes fix the order p, and the FFT reference gives the three targets
+    ex = data["extrapolation"]
+    assert (ex["sizes"], ex["seeds"], ex["order"]["status"]) == (list(PARTICLES), [2, 2], "assumed")
+    assert set(ex["targets"]) == {"0.05", "0.03", "0.01"} and ex["e_inf"]["value"] > 0
 
 
 @pytest.mark.lammps
@@ -218,6 +223,8 @@ def test_one_seed_has_zero_spread_and_a_looser_tolerance_stops_earlier(study):
     assert tight["error_vs_finest"]["C"] == 0.0 and loose["error_vs_finest"]["C"] >= 0.0
     assert any(line.startswith("[study]") for line in lines)
     assert "<- finest" in res.table()
+    assert d["extrapolation"]["reason"].startswith("one packing size (300 disks)")
+    assert "N -> infinity: no extrapolation" in res.table()
 
 
 @pytest.mark.parametrize(
