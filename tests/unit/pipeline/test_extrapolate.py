@@ -315,3 +315,59 @@ def test_plot_study_draws_the_extrapolated_curve(tmp_path):
     labels = [line.get_label() for line in ax.lines]
     assert any(label.startswith("extrapolated vs FFT") for label in labels)
     assert any(label.startswith("N -> inf: ") for label in labels)  # the dashed limit
+
+
+def _check_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[3] / "benchmarks" / "check_extrapolation.py"
+    spec = importlib.util.spec_from_file_location("check_extrapolation", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _write_run(folder, C, *, particles, tol=3e-4):
+    """A run folder as ``rve-toolkit run`` leaves it, as far as the check reads it."""
+    import h5py
+
+    folder.mkdir()
+    (folder / "results.json").write_text(
+        json.dumps({"case": "synthetic", "n_particles": int(0.96 * particles), "dem": {"C": C.tolist()}})
+    )
+    with h5py.File(folder / "results.h5", "w") as h5:
+        identity = {"particles": particles, "seed": 1, "protocol": {"tol": tol}}
+        h5.create_group("checkpoint").attrs["identity"] = json.dumps(identity)
+    return folder / "results.json"
+
+
+def test_check_script_refits_the_study_and_judges_runs_at_other_sizes(tmp_path, capsys):
+    check = _check_script()
+    rng = np.random.default_rng(9)
+    std = 0.01 * np.abs(CINF) + 0.05e9
+    d = study_dict(SIZES, noisy_runs(rng, SIZES, 3, std=std), C_fft=CINF)
+    d["extrapolation"] = None  # the check re-fits: it must not need (or trust) the stored block
+    study_json = tmp_path / "study.json"
+    study_json.write_text(json.dumps(d, allow_nan=False))
+    _, sizes = ex.size_data(d["settings"], d["runs"])
+    fit, _ = ex.fit_convergence([s["particles"] for s in sizes], [s["C_runs"] for s in sizes])
+    n = 1_000_000
+    C, sigma = fit.predict(n)
+    good = _write_run(tmp_path / "good", C + 0.5 * sigma, particles=n)
+    bad_C = C.copy()
+    bad_C[0, 0] += 5 * sigma[0, 0]
+    bad = _write_run(tmp_path / "bad", bad_C, particles=n, tol=1e-3)
+
+    assert check.main([str(study_json), str(good)]) == 0
+    out = capsys.readouterr().out
+    assert "1000000 disks requested (960000 kept)" in out and "+0.50" in out
+    assert out.rstrip().endswith("all 6 entries of 1 results file(s) within 2 sigma: yes")
+    assert check.main([str(study_json), str(good), str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "+5.00" in out and "WARNING: tol 0.001, the fit's is 0.0003" in out
+    assert out.rstrip().endswith("all 12 entries of 2 results file(s) within 2 sigma: no")
+    # without results.h5 the requested size must be given
+    (tmp_path / "good" / "results.h5").unlink()
+    assert check.main([str(study_json), str(good)]) == 2
+    assert check.main([str(study_json), str(good), "--particles", str(n)]) == 0

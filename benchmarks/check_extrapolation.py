@@ -1,0 +1,160 @@
+"""Does a single run at another packing size land where a study's N -> infinity fit says it should?
+
+Re-fits the convergence curves ``C_ij(N) = Cinf_ij + a_ij h^p`` from a ``study.json``'s own
+settings and runs (:mod:`toolkit.pipeline.extrapolate`; the stored ``"extrapolation"`` block is not
+trusted), then for each ``results.json`` of an ``rve-toolkit run`` (e.g. at 10^6 disks) prints per
+entry the measured C_ij (``"dem"`` -> ``"C"``, Pa), the predicted C_ij(N) +- sigma_total and the
+difference in sigmas, with ``sigma_total^2 = sigma_fit(N)^2 + scatter(N)^2`` (the fitted curve's
+delta-method 1-sigma at N plus the seed scatter of one run at N, ``s_ij sqrt(N_ref / N)``).
+
+Criterion: every entry of every results file within 2 sigma_total (|measured - predicted| <=
+2 sigma_total); exit status 0 when it holds, 1 when not, 2 on bad input.
+
+The packing size a run requested is not in results.json (``n_particles`` is the disks kept after
+tagging); it is read from the ``results.h5`` beside it (``checkpoint`` attribute ``identity``: the
+run's particles, seed and load protocol), or given with ``--particles``. Run::
+
+    python benchmarks/check_extrapolation.py case_results/study-001/study.json \\
+        case_results/run-004/results.json
+    python benchmarks/check_extrapolation.py study.json a/results.json b/results.json \\
+        --particles 256000,1000000
+
+Compare runs of the same case and load tolerance as the study's fit (a different tolerance is
+flagged). ``bench_million.py``'s lattice is another microstructure (6 bonds per disk): not comparable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from toolkit.pipeline import extrapolate as ex
+
+SIGMAS = 2.0  # the criterion: within this many sigma_total
+
+
+def run_identity(results: Path) -> dict | None:
+    """The run's identity (particles, seed, protocol, ...) from the results.h5 beside ``results``, or None."""
+    h5_path = results.with_name("results.h5")
+    if not h5_path.is_file():
+        return None
+    import h5py
+
+    with h5py.File(h5_path, "r") as h5:
+        if "checkpoint" not in h5 or "identity" not in h5["checkpoint"].attrs:
+            return None
+        return json.loads(h5["checkpoint"].attrs["identity"])
+
+
+def _gpa(x) -> str:
+    return f"{'n/a':>9}" if x is None else f"{x / 1e9:9.4f}"
+
+
+def check(study: dict, runs: list[tuple[str, dict, int, dict | None]], *, weights: str = "seeds"):
+    """Lines to print and whether every entry is within :data:`SIGMAS` sigma_total (None: no sigma).
+
+    ``runs``: (name, results.json dictionary, requested particles, identity or None) per results file.
+    """
+    tol, sizes = ex.size_data(study["settings"], study["runs"])
+    fit, reason = ex.fit_convergence(
+        [s["particles"] for s in sizes], [s["C_runs"] for s in sizes], weights=weights
+    )
+    if fit is None:
+        return [f"no extrapolation from this study: {reason}"], None
+    sigma_p = fit.sigma_p()
+    p = f"{fit.p:.3f}" + (f" +- {sigma_p:.3f}" if sigma_p is not None else "")
+    lines = [
+        f"re-fitted {ex.MODEL}",
+        f"  to {', '.join(str(int(n)) for n in fit.particles)} disks at tol {tol:.2g} "
+        f"(seeds {fit.seeds.tolist()}; N_ref {int(fit.n_ref)}); p = {p} ({fit.order}); weights: {fit.noise}",
+        f"  uncertainty: {fit.uncertainty}",
+    ]
+    verdicts = []
+    for name, res, n, ident in runs:
+        C = np.asarray(res["dem"]["C"], float)
+        pred, sig_fit, scatter = fit.predict_parts(n)
+        _, total = fit.predict(n)
+        where = (
+            f"{name}: {n} disks requested ({res.get('n_particles', '?')} kept), {n / fit.n_ref:.3g} x N_ref"
+        )
+        if ident is not None:
+            where += f", seed {ident.get('seed')}"
+            run_tol = ident.get("protocol", {}).get("tol")
+            if run_tol is not None and not math.isclose(run_tol, tol, rel_tol=1e-9):
+                where += f"; WARNING: tol {run_tol:.2g}, the fit's is {tol:.2g}"
+        if res.get("case") != study.get("case"):
+            where += f"; WARNING: case {res.get('case')!r}, the study's is {study.get('case')!r}"
+        lines += [
+            "",
+            where,
+            f"  {'entry':<6}{'measured':>9} {'predicted':>9} {'+-total':>9} {'+-fit':>9} {'+-scatter':>9}"
+            f"  {'diff/sigma':>10}   (GPa)",
+        ]
+        for entry, i, j in ex.ENTRIES:
+            s = None if total is None else float(total[i, j])
+            d = (C[i, j] - pred[i, j]) / s if s else None
+            verdicts.append(None if d is None else abs(d) <= SIGMAS)
+            lines.append(
+                f"  {entry:<6}{_gpa(C[i, j])} {_gpa(pred[i, j])} {_gpa(s)} "
+                f"{_gpa(None if sig_fit is None else sig_fit[i, j])} "
+                f"{_gpa(None if scatter is None else scatter[i, j])}  "
+                + (f"{d:+10.2f}" if d is not None else f"{'n/a':>10}")
+            )
+    ok = None if any(v is None for v in verdicts) else all(verdicts)
+    lines += [
+        "",
+        f"criterion: |measured - predicted| <= {SIGMAS:g} sigma_total for each entry, "
+        "sigma_total^2 = sigma_fit(N)^2 + scatter(N)^2",
+        f"all {len(verdicts)} entries of {len(runs)} results file(s) within {SIGMAS:g} sigma: "
+        + {True: "yes", False: "no", None: "cannot say (no sigma for some entries)"}[ok],
+    ]
+    return lines, ok
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("study", type=Path, help="study.json of rve-toolkit study")
+    parser.add_argument("results", type=Path, nargs="+", help="results.json of rve-toolkit run")
+    parser.add_argument(
+        "--particles",
+        help="requested packing size of each results file, comma-separated (default: from results.h5)",
+    )
+    parser.add_argument(
+        "--weights", choices=("seeds", "scatter model"), default="seeds", help="weights of the fit"
+    )
+    args = parser.parse_args(argv)
+    study = json.loads(args.study.read_text())
+    given = None
+    if args.particles is not None:
+        try:
+            given = [int(s) for s in args.particles.split(",")]
+        except ValueError:
+            print(
+                f"--particles={args.particles}: give integer packing sizes, comma-separated", file=sys.stderr
+            )
+            return 2
+        if len(given) != len(args.results):
+            print(f"--particles: {len(given)} sizes for {len(args.results)} results files", file=sys.stderr)
+            return 2
+    runs = []
+    for k, path in enumerate(args.results):
+        ident = run_identity(path)
+        n = given[k] if given is not None else (ident or {}).get("particles")
+        if n is None:
+            print(
+                f"{path}: no results.h5 with the run's identity beside it; give --particles", file=sys.stderr
+            )
+            return 2
+        runs.append((str(path), json.loads(path.read_text()), int(n), ident))
+    lines, ok = check(study, runs, weights=args.weights)
+    print("\n".join(lines))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
