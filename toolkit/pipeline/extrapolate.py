@@ -23,7 +23,8 @@ With 2 or 3 seeds per size a size's own sample std is a poor weight (it has 1 or
 freedom): on synthetic studies of 4 sizes x 2 seeds the reported sigma of ``Cinf`` is 1.0-2.1 x too
 small and 6 % of the limits fall beyond 3 sigma; ``fit_convergence(..., weights="scatter model")``
 weights every size by the pooled scatter model instead (0.9-1.3 x, 1-2 %), at the price of trusting
-its N^-1/2 law. The study uses the sizes' own std (the default).
+its N^-1/2 law. The study uses the pooled scatter model (:data:`STUDY_WEIGHTS`): a study has 2-4
+seeds per size, and the chi^2 / dof scaling widens the band when the law does not hold.
 
 :func:`study_extrapolation` is the ``"extrapolation"`` block of ``study.json`` (the study's
 settings at its tightest tolerance): the limits with their 1-sigma, the limit's error against the
@@ -49,6 +50,7 @@ __all__ = [
     "P_BOUNDS",
     "TARGETS",
     "N_MAX",
+    "STUDY_WEIGHTS",
     "ConvergenceFit",
     "fit_convergence",
     "size_data",
@@ -64,6 +66,9 @@ __all__ = [
 ENTRIES = (("C11", 0, 0), ("C22", 1, 1), ("C33", 2, 2), ("C12", 0, 1), ("C13", 0, 2), ("C23", 1, 2))
 
 MODEL = "C_ij(N) = Cinf_ij + a_ij * h**p, h = sqrt(N_ref / N), one p for all entries"
+
+#: the weights of the study's fit (see the module notes): the pooled scatter model
+STUDY_WEIGHTS = "scatter model"
 
 #: physically sane range of the convergence order p (p = 1: error ~ N^-1/2, the disk diameter)
 P_BOUNDS = (0.25, 3.0)
@@ -703,7 +708,7 @@ def study_extrapolation(
     if time is not None:
         time = {"model": "T(N) = c * N**q (s, mean time_cold per run)", **time, "ranks": ranks}
     out["time"] = time
-    fit, reason = fit_convergence(particles, [s["C_runs"] for s in sizes])
+    fit, reason = fit_convergence(particles, [s["C_runs"] for s in sizes], weights=STUDY_WEIGHTS)
     if fit is None:
         out["reason"] = reason
         return out

@@ -351,23 +351,46 @@ def test_check_script_refits_the_study_and_judges_runs_at_other_sizes(tmp_path, 
     study_json = tmp_path / "study.json"
     study_json.write_text(json.dumps(d, allow_nan=False))
     _, sizes = ex.size_data(d["settings"], d["runs"])
-    fit, _ = ex.fit_convergence([s["particles"] for s in sizes], [s["C_runs"] for s in sizes])
+    fit, _ = ex.fit_convergence(
+        [s["particles"] for s in sizes], [s["C_runs"] for s in sizes], weights=ex.STUDY_WEIGHTS
+    )
     n = 1_000_000
     C, sigma = fit.predict(n)
     good = _write_run(tmp_path / "good", C + 0.5 * sigma, particles=n)
     bad_C = C.copy()
-    bad_C[0, 0] += 5 * sigma[0, 0]
+    bad_C[0, 0] += 5 * sigma[0, 0]  # beyond the 3-sigma criterion
     bad = _write_run(tmp_path / "bad", bad_C, particles=n, tol=1e-3)
 
     assert check.main([str(study_json), str(good)]) == 0
     out = capsys.readouterr().out
     assert "1000000 disks requested (960000 kept)" in out and "+0.50" in out
-    assert out.rstrip().endswith("all 6 entries of 1 results file(s) within 2 sigma: yes")
+    assert out.rstrip().endswith("all 6 entries of 1 results file(s) within 3 sigma: yes")
     assert check.main([str(study_json), str(good), str(bad)]) == 1
     out = capsys.readouterr().out
     assert "+5.00" in out and "WARNING: tol 0.001, the fit's is 0.0003" in out
-    assert out.rstrip().endswith("all 12 entries of 2 results file(s) within 2 sigma: no")
+    assert out.rstrip().endswith("all 12 entries of 2 results file(s) within 3 sigma: no")
     # without results.h5 the requested size must be given
     (tmp_path / "good" / "results.h5").unlink()
     assert check.main([str(study_json), str(good)]) == 2
     assert check.main([str(study_json), str(good), "--particles", str(n)]) == 0
+
+
+def test_check_script_holds_the_largest_sizes_out_of_the_fit_and_judges_them(tmp_path, capsys):
+    check = _check_script()
+    rng = np.random.default_rng(12)
+    std = 0.01 * np.abs(CINF) + 0.05e9
+    d = study_dict(SIZES, noisy_runs(rng, SIZES, 3, std=std), C_fft=CINF)
+    study_json = tmp_path / "study.json"
+    study_json.write_text(json.dumps(d, allow_nan=False))
+    fit_max = SIZES[-2]
+    code = check.main([str(study_json), "--fit-max", str(fit_max)])
+    out = capsys.readouterr().out
+    # the synthetic runs follow the model; this seeded draw's held-out runs are within 3 sigma (94 % of
+    # draws are, SIGMAS's notes), and the pulls are printed
+    assert code == 0, out
+    assert f"to {', '.join(str(n) for n in SIZES[:-1])} disks" in out  # the largest size is not fitted
+    held = [ln for ln in out.splitlines() if ln.startswith("study run (held out of the fit)")]
+    assert len(held) == 3 and all(f"{SIZES[-1]} disks requested" in ln for ln in held)
+    assert "pulls |measured - predicted| / sigma_total: within 1 sigma" in out
+    # nothing held out and no results file: nothing to check
+    assert check.main([str(study_json), "--fit-max", str(SIZES[-1])]) == 2
