@@ -31,6 +31,11 @@ __all__ = [
 ]
 
 
+def _pct_of_mean(value) -> str:
+    """A residual force as a percentage of the mean contact force ('n/a' without contacts)."""
+    return "n/a" if value is None else f"{100 * value:.1f}%"
+
+
 def _case_inputs(case) -> list[Path]:
     """The files a case reads: never written over by any command."""
     inputs = [case.path] if case.path is not None else []
@@ -171,7 +176,8 @@ def cmd_pack(args) -> int:
     )
     say(
         f"fraction     {summary['solid_fraction']:.4f} solid; mean contact overlap before shrink "
-        f"{summary['mean_overlap']:.2e} r; residual max force {100 * summary['residual_force']:.1f}% of mean"
+        f"{summary['mean_overlap']:.2e} r; residual force RMS {_pct_of_mean(summary['residual_rms'])}, "
+        f"max {_pct_of_mean(summary['residual_force'])} of the mean"
     )
     say(
         f"bonds        {summary['n_bonds']}, {summary['coordination']:.3f} per disk; rattlers (<2 bonds) "
@@ -405,9 +411,10 @@ def cmd_study(args) -> int:
     from toolkit.pipeline import study
 
     # every option is checked before anything runs or is written
-    particles = list(study.DEFAULT_PARTICLES)
+    particles, counts = list(study.DEFAULT_PARTICLES), None
     if args.particles is not None:
         particles = study.parse_particles(args.particles)
+        counts = study.parse_seed_counts(args.particles)
     tolerances = study.parse_tolerances(args.tolerance) if args.tolerance is not None else None
     seeds = study.parse_seeds(args.seeds)
     case = load_case(args.case)
@@ -416,7 +423,9 @@ def cmd_study(args) -> int:
         _destination(args, out_dir, study.STUDY_OUTPUTS, inputs=_case_inputs(case))
     elif case.output_dir is not None:
         _destination(args, case.output_dir, [])  # a new study-NNN folder is made there
-    result = study.run_study(case, particles=particles, seeds=seeds, tolerances=tolerances, comm=mpi_comm())
+    result = study.run_study(
+        case, particles=particles, seeds=seeds, tolerances=tolerances, comm=mpi_comm(), seed_counts=counts
+    )
     paths = study.write_study(result, out_dir, overwrite=args.overwrite) if is_root() else {}
     d = result.to_dict()
     if args.json:

@@ -186,7 +186,8 @@ def _add_study(sub) -> None:
     p.add_argument("case", help="case file (TOML) with an [image]")
     p.add_argument(
         "--particles",
-        help="comma-separated packing sizes (default: 1000,4000,16000,64000)",
+        help="comma-separated packing sizes, each optionally N:seeds (e.g. 16000:4,256000:1; "
+        "default: 1000,4000,16000,64000)",
     )
     p.add_argument(
         "--tolerance", help="comma-separated loading stress tolerances (default: the protocol's, 3e-4)"

@@ -48,6 +48,7 @@ __all__ = [
     "parse_particles",
     "parse_tolerances",
     "parse_seeds",
+    "parse_seed_counts",
 ]
 
 #: the packing sizes of issue 7 (``rve-toolkit study`` without ``--particles``)
@@ -97,16 +98,41 @@ def _split(text: str, option: str) -> list[str]:
 
 
 def parse_particles(text: str, option: str = "--particles") -> list[int]:
-    """``"1000,4000"`` -> ``[1000, 4000]``; InputError naming ``option`` unless all are integers >= 50."""
-    out = []
+    """``"1000,4000"`` -> ``[1000, 4000]``; InputError naming ``option`` unless all are integers >= 50.
+
+    An entry may carry its own seed count, ``N:k`` (``"16000:4,256000:1"``; :func:`parse_seed_counts`).
+    """
+    out = list(_particle_entries(text, option))
+    _check_particles([n for n, _ in out], option)
+    return [n for n, _ in out]
+
+
+def parse_seed_counts(text: str, option: str = "--particles") -> dict[int, int]:
+    """Per-size seed counts of a ``--particles`` text: ``"4000:4,256000:1,64000"`` -> {4000: 4, 256000: 1}.
+
+    Sizes without ``:k`` are left out (they take ``--seeds``).
+    """
+    return {n: k for n, k in _particle_entries(text, option) if k is not None}
+
+
+def _particle_entries(text: str, option: str):
     for s in _split(text, option):
+        size, _, count = s.partition(":")
         try:
-            n = int(s)
+            n = int(size)
         except ValueError:
-            raise InputError(f"{option}={text}: {s!r} is not an integer number of disks") from None
-        out.append(n)
-    _check_particles(out, option)
-    return out
+            raise InputError(f"{option}={text}: {size!r} is not an integer number of disks") from None
+        k = None
+        if count:
+            try:
+                k = int(count)
+            except ValueError:
+                raise InputError(
+                    f"{option}={text}: {count!r} (after {n}:) is not an integer count of seeds"
+                ) from None
+            if not 1 <= k <= MAX_SEEDS:
+                raise InputError(f"{option}={text}: {n}:{k} must have a seed count in [1, {MAX_SEEDS}]")
+        yield n, k
 
 
 def parse_tolerances(text: str, option: str = "--tolerance") -> list[float]:
@@ -130,6 +156,19 @@ def parse_seeds(text: str, option: str = "--seeds") -> int:
     if not 1 <= n <= MAX_SEEDS:
         raise InputError(f"{option}={text}: must be an integer count of seeds in [1, {MAX_SEEDS}]")
     return n
+
+
+def _check_seed_counts(counts, particles) -> dict[int, int]:
+    if not counts:
+        return {}
+    out = {}
+    for n, k in dict(counts).items():
+        if n not in particles:
+            raise InputError(f"seed_counts: {n} is not one of the particles {particles}")
+        if not (isinstance(k, (int, np.integer)) and not isinstance(k, bool) and 1 <= k <= MAX_SEEDS):
+            raise InputError(f"seed_counts: {n}: {k!r} must be a count of seeds in [1, {MAX_SEEDS}]")
+        out[int(n)] = int(k)
+    return out
 
 
 def _check_particles(values, option: str = "particles") -> list[int]:
@@ -279,6 +318,7 @@ def run_study(
     comm=None,
     fullfield: bool = True,
     progress: Callable[[str], None] | None = None,
+    seed_counts: dict[int, int] | None = None,
 ) -> StudyResult:
     """Run the case for every (particles, tolerance, seed) and compare the settings.
 
@@ -305,6 +345,10 @@ def run_study(
         against the full-field reference are None.
     progress : callable, optional
         Called with one line of progress text per event (default: printed on stderr, rank 0).
+    seed_counts : dict, optional
+        Seeds of some sizes, ``{N: k}``: size N runs the first k seeds of the list (a count
+        ``seeds`` grows to the largest k). More seeds where runs are cheap, one at the largest N:
+        the extrapolation pools the seed scatter over sizes (:mod:`toolkit.pipeline.extrapolate`).
 
     Returns
     -------
@@ -327,7 +371,13 @@ def run_study(
     particles = _check_particles(particles)
     default_tol = LoadProtocol().tol
     tolerances = [default_tol] if tolerances is None else _check_tolerances(tolerances)
+    counts = _check_seed_counts(seed_counts, particles)
+    if counts and isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+        seeds = max(int(seeds), *counts.values())  # the list the per-size counts take their first k from
     seed_list = _seed_list(case, seeds)
+    per_size = {n: seed_list[: counts.get(n, len(seed_list))] for n in particles}
+    if any(len(per_size[n]) < counts.get(n, 0) for n in particles):
+        raise InputError(f"seed_counts: {counts} asks for more seeds than the {len(seed_list)} given")
     for n in particles:  # a size the sample cannot hold fails now, not after hours of smaller runs
         case.packing_spec(particles=n)
     comm = comm if comm is not None else mpi_comm()
@@ -338,7 +388,7 @@ def run_study(
     t_all = time.perf_counter()
 
     ff = _fullfield_reference(case, comm, report) if fullfield else None
-    combos = [(n, tol, s) for n in particles for tol in tolerances for s in seed_list]
+    combos = [(n, tol, s) for n in particles for tol in tolerances for s in per_size[n]]
     runs = _run_all(case, combos, cache=cache, comm=comm, report=report, t_all=t_all)
     settings, finest = _compare(runs, particles, tolerances, np.asarray(ff["C"]) if ff is not None else None)
     references = {

@@ -227,6 +227,27 @@ def test_one_seed_has_zero_spread_and_a_looser_tolerance_stops_earlier(study):
     assert "N -> infinity: no extrapolation" in res.table()
 
 
+@pytest.mark.lammps
+def test_per_size_seed_counts_run_the_first_k_seeds_of_each_size(study):
+    from toolkit.pipeline.study import parse_particles, parse_seed_counts, run_study
+
+    text = f"{PARTICLES[0]}:2,{PARTICLES[1]}:1"
+    assert parse_particles(text) == list(PARTICLES[:2])
+    assert parse_seed_counts(text) == {PARTICLES[0]: 2, PARTICLES[1]: 1}
+    case, cache = load_case(study[4]), study[5]
+    res = run_study(
+        case, particles=PARTICLES[:2], seed_counts=parse_seed_counts(text), cache=cache, progress=None
+    )
+    d = res.to_dict()
+    assert [(r["particles"], r["seed"]) for r in d["runs"]] == [
+        (PARTICLES[0], 5),
+        (PARTICLES[0], 6),
+        (PARTICLES[1], 5),
+    ]
+    assert [s["seeds"] for s in d["settings"]] == [[5, 6], [5]]
+    assert d["extrapolation"]["seeds"] == [2, 1]
+
+
 @pytest.mark.parametrize(
     ("option", "value", "message"),
     [
@@ -238,6 +259,8 @@ def test_one_seed_has_zero_spread_and_a_looser_tolerance_stops_earlier(study):
         ("--tolerance", "0", "--tolerance=0.0 must be a finite number in [1e-10, 0.1]"),
         ("--tolerance", "1e-3,-1e-4", "--tolerance=-0.0001 must be a finite number in [1e-10, 0.1]"),
         ("--tolerance", "tight", "--tolerance=tight: 'tight' is not a number"),
+        ("--particles", "300:0", "--particles=300:0: 300:0 must have a seed count in [1, 1000]"),
+        ("--particles", "300:two", "--particles=300:two: 'two' (after 300:) is not an integer count"),
         ("--seeds", "0", "--seeds=0: must be an integer count of seeds in [1, 1000]"),
         ("--seeds", "two", "--seeds=two"),
     ],
