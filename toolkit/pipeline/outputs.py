@@ -109,6 +109,10 @@ class RunResult:
             },
             "difference": {"dem_vs_pscm_realized": diff},
             "timing": self.timing,
+            "memory": {
+                "peak_mib_per_rank": self.extra.get("peak_mib_per_rank"),
+                "note": "largest peak resident set of any rank, MiB (getrusage ru_maxrss)",
+            },
             "packing_cached": self.packing_cached,
             "resumed": list(self.extra.get("resumed", [])),
         }

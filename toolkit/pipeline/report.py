@@ -45,7 +45,12 @@ def summary_table(d: dict) -> str:
         f"mu [{_g(b['hs_lower']['mu'])}, {_g(b['hs_upper']['mu'])}] GPa"
     )
     t = d["timing"]
-    lines.append("time (s): " + ", ".join(f"{k} {v:.2f}" for k, v in t.items()))
+    peak = (d.get("memory") or {}).get("peak_mib_per_rank")
+    lines.append(
+        "time (s): "
+        + ", ".join(f"{k} {v:.2f}" for k, v in t.items())
+        + (f"; peak memory {peak:.0f} MiB per rank" if peak else "")
+    )
     return "\n".join(lines)
 
 
@@ -106,5 +111,8 @@ def render_report(d: dict) -> str:
         )
     lines += ["", "## Cost", "", "| stage | seconds |", "| --- | ---: |"]
     lines += [f"| {k} | {v:.2f} |" for k, v in d["timing"].items()]
+    peak = (d.get("memory") or {}).get("peak_mib_per_rank")
+    if peak:
+        lines += ["", f"Peak memory: {peak:.0f} MiB per rank (the largest of the ranks)."]
     lines.append("")
     return "\n".join(lines)

@@ -254,6 +254,18 @@ def _run_stages(
         timing,
         state.packing_cached,
         ff,
-        extra={"resumed": reused},
+        extra={"resumed": reused, "peak_mib_per_rank": _peak_mib(comm)},
         checkpoint=state,
     )
+
+
+def _peak_mib(comm) -> float | None:
+    """The largest peak resident memory of any rank so far (MiB; None where it cannot be read). Collective."""
+    try:
+        import resource
+    except ImportError:  # not a Unix
+        peak = -1.0
+    else:
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+    peak = float(reduce.maximum(peak, comm))
+    return peak if peak > 0 else None

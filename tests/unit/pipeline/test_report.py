@@ -187,6 +187,14 @@ def test_the_summary_prints_the_input_tensors(results):
     assert line == "time (s): " + shown
 
 
+def test_the_peak_memory_is_shown_beside_the_time_when_measured(results):
+    d = {**results, "memory": {"peak_mib_per_rank": 1234.4, "note": "..."}}
+    (line,) = [ln for ln in summary_table(d).splitlines() if ln.startswith("time (s)")]
+    assert line.endswith("; peak memory 1234 MiB per rank")
+    assert "Peak memory: 1234 MiB per rank" in render_report(d)
+    assert "Peak memory" not in render_report({**results, "memory": {"peak_mib_per_rank": None}})
+
+
 def test_the_differences_are_the_relative_differences_of_the_tensors(results):
     text = summary_table(results)
     dem, real, target, fft = (results[k]["C"] for k in ("dem", "pscm_realized", "pscm", "fullfield"))
