@@ -69,6 +69,7 @@ class PackResult:
             "disconnected": stats["disconnected"],
             "mean_overlap": stats["mean_overlap"],
             "residual_force": _finite_or_none(stats["residual_force"]),  # NaN: no contact force
+            "residual_rms": _finite_or_none(stats.get("residual_rms", float("nan"))),
             "steps": stats["steps"],
             "seconds": self.seconds,
             "seconds_by_stage": stats["seconds"],

@@ -47,8 +47,11 @@ class PackingSpec:
     target_overlap : float
         Mean contact overlap (in mean radii) at which compression stops.
     ftol : float
-        FIRE force tolerance (max force on a disk), in units of the contact stiffness x mean radius;
-        in [1e-10, target_overlap).
+        FIRE force tolerance: the root mean square of the disks' net forces at which a quench
+        stops (the first, far from jamming, stops at 10 x ftol), in units of the contact
+        stiffness x mean radius; in [1e-10, target_overlap). The default 8e-6 is the RMS at which
+        the former largest-force tolerance 1e-4 ended at 16,000 disks
+        (:data:`toolkit.packing.generate.FORCE_NORM`).
     """
 
     n: int = 16000
@@ -58,7 +61,7 @@ class PackingSpec:
     fraction: float = 0.85
     bond_tolerance: float = 0.02
     target_overlap: float = 5e-4
-    ftol: float = 1e-4
+    ftol: float = 8e-6
     max_secant: int = 12
 
     def validate(self) -> None:
@@ -77,7 +80,7 @@ class PackingSpec:
             raise ParameterError("size", list(self.size), "must be two positive lengths (m)")
         check_number("bond_tolerance", self.bond_tolerance, 0.0, 0.5)
         check_number("target_overlap", self.target_overlap, 0.0, 0.05, lo_open=True, hi_open=True)
-        # FIRE stops when the largest force is below ftol (contact stiffness 1, mean radius 1): at
+        # FIRE stops when the RMS force is below ftol (contact stiffness 1, mean radius 1): at
         # or above the mean contact force (= target_overlap) the quench stops out of balance;
         # below FTOL_MIN the forces' round-off (~1e-16 x coordinates ~ sqrt(N)) can hide it.
         if not (isinstance(self.ftol, (int, float)) and FTOL_MIN <= self.ftol < self.target_overlap):

@@ -13,13 +13,20 @@ Protocol (chosen for speed at equal quality; figures measured on this project's 
 2. **Quench.** Frictionless linear repulsion, ``pair_style gran/hooke 1.0 0 0 0 0 0`` (force =
    overlap, no damping, no friction), relaxed with ``min_style fire`` (``tmax 20``, timestep 0.05
    in reduced units where the mean radius is 1). FIRE uses forces only, so it works with granular
-   styles (which report no energy: ``etol 0``). The atoms are sorted spatially every
+   styles (which report no energy: ``etol 0``). It stops when the root mean square of the disks'
+   net forces is below ``ftol`` (``min_modify norm two``, LAMMPS tolerance ``ftol sqrt(N)``): see
+   :data:`FORCE_NORM` for why not the largest force. The atoms are sorted spatially every
    :data:`SORT_EVERY` steps (memory locality: ~0.6 x the time per step, the same statistics).
 3. **Approach to jamming.** A few secant steps in solid fraction (``change_box ... remap`` +
    quench) until the mean contact overlap is ``target_overlap`` (default 5e-4 of the mean radius):
    a force-balanced packing just above jamming.
 4. **Size.** All lengths are scaled to the physical sample, then every radius is shrunk by the one
-   factor that removes the last overlap, so the bonded reference is exactly stress-free.
+   factor that removes the last overlap, so the bonded reference is exactly stress-free. That
+   factor is an extreme value (the largest overlap of N disks), so it shrinks a little more at
+   large N: solid fraction 0.8389 at 16k and 0.8380 at 256k from the same jamming fraction 0.842
+   (a shrink of each disk by its own largest overlap instead keeps the fraction at 0.841 but opens
+   fewer near contacts: 4.19 bonds per disk instead of 4.17 and a 0.9 % stiffer network at 16k,
+   another network than today's; not done).
 5. **Bonds.** Every pair with gap <= ``bond_tolerance`` x the smaller radius is bonded
    (default 0.02: it captures every force-bearing contact of step 3, whose overlaps are below
    ~1% of a radius, and few open neighbours: ~4.15 bonds per disk, the isostatic 4 plus a few).
@@ -68,11 +75,21 @@ log = logging.getLogger(__name__)
 #: the forces are summed in another order, so it is not the unsorted packing of that seed.
 SORT_EVERY = 100
 
+#: FIRE's stopping norm: ``two``, the Euclidean norm of the global force vector, i.e. the RMS
+#: force per disk times sqrt(N). The largest force on any disk (``max``, used before) is an
+#: extreme value over N disks: near jamming a few disks rearrange at any time, so the quench
+#: waited for the last of them, ever longer as N grows. Measured on the oil-shale case, seed 1,
+#: 2 ranks: FIRE steps 3,743 / 8,098 / 12,343 at 16k / 64k / 256k with ``max`` (1e-4), 3,907 /
+#: 4,306 / 5,404 with the RMS criterion at 8e-6, which is where the ``max`` quench of 16k ended
+#: (RMS 8.1-8.5e-6); same bonds per disk, rattlers and single-phase moduli within the seed
+#: scatter (docs/performance.md, "Packing at scale").
+FORCE_NORM = "two"
+
 #: what the packing's meta calls the protocol; part of the packing cache's key (another protocol,
 #: another packing of the same seed)
 PROTOCOL = (
-    "random overlapping insertion; FIRE quench of gran/hooke repulsion, atoms sorted every "
-    f"{SORT_EVERY} steps; "
+    "random overlapping insertion; FIRE quench of gran/hooke repulsion to an RMS force, atoms "
+    f"sorted every {SORT_EVERY} steps; "
     "secant in fraction; uniform shrink; gap bonding"
 )
 
@@ -89,6 +106,7 @@ class PackingStats:
     max_overlap: float
     contacts_per_disk: float
     residual_force: float
+    residual_rms: float
     kinetic_energy: float
     shrink: float
     secant_steps: int
@@ -149,6 +167,7 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
         max_overlap=max_overlap,
         contacts_per_disk=jam.contacts,
         residual_force=jam.fmax / mean_force,
+        residual_rms=jam.frms / mean_force,
         kinetic_energy=jam.ke,
         shrink=shrink,
         secant_steps=len(jam.history) - 1,
@@ -180,6 +199,7 @@ class _Jammed(NamedTuple):
     overlap: float  # mean contact overlap, mean radii
     contacts: float  # contacts per disk
     fmax: float  # largest force on a disk (thermo fmax)
+    frms: float  # RMS force per disk (thermo fnorm / sqrt(N))
     ke: float  # kinetic energy (thermo ke)
     steps: int  # timesteps of the whole run
 
@@ -193,7 +213,7 @@ def _jam(eng, spec: PackingSpec, r_max: float, r_mean: float, seconds: dict, pro
     comm = eng.comm
     t1 = time.perf_counter()
     fraction, history = spec.fraction, []
-    steps = _quench(eng, 10 * spec.ftol)  # far from the target state: looser
+    steps = _quench(eng, 10 * spec.ftol, spec.n)  # far from the target state: looser
     overlap, contacts = _overlaps(eng, comm, r_max, r_mean)
     history.append((fraction, overlap))
     log.info("quench at fraction %.4f: mean overlap %.3g (%d steps)", fraction, overlap, steps)
@@ -208,7 +228,7 @@ def _jam(eng, spec: PackingSpec, r_max: float, r_mean: float, seconds: dict, pro
         scale = math.sqrt(fraction / new)
         eng.command(f"change_box all x scale {scale!r} y scale {scale!r} remap")
         fraction = new
-        steps = _quench(eng, spec.ftol)
+        steps = _quench(eng, spec.ftol, spec.n)
         overlap, contacts = _overlaps(eng, comm, r_max, r_mean)
         history.append((fraction, overlap))
         log.info("secant to fraction %.5f: mean overlap %.3g (%d steps)", fraction, overlap, steps)
@@ -222,8 +242,9 @@ def _jam(eng, spec: PackingSpec, r_max: float, r_mean: float, seconds: dict, pro
             spec.target_overlap,
         )
     fmax, ke, total_steps = eng.thermo("fmax"), eng.thermo("ke"), eng.timestep
+    frms = eng.thermo("fnorm") / math.sqrt(spec.n)
     seconds["jam"] = time.perf_counter() - t1
-    return _Jammed(fraction, history, overlap, contacts, fmax, ke, total_steps)
+    return _Jammed(fraction, history, overlap, contacts, fmax, frms, ke, total_steps)
 
 
 def _bonded(spec: PackingSpec, atoms, box, r_max: float, comm):
@@ -241,9 +262,9 @@ def _bonded(spec: PackingSpec, atoms, box, r_max: float, comm):
     cell = (0.0, spec.size[0], 0.0, spec.size[1])
     a, b, dist = _pairs_once(x, y, tag, nlocal, 2 * r_max * factor * (1 + spec.bond_tolerance))
     ratio = dist / (r[a] + r[b])
-    shrink = float(min(1.0, reduce.minimum(float(ratio.min(initial=np.inf)), comm)))
     max_overlap = reduce.maximum(float(np.max(1 - ratio, initial=-np.inf)), comm)
     max_overlap = float(max_overlap) if math.isfinite(max_overlap) else 0.0
+    shrink = float(min(1.0, reduce.minimum(float(ratio.min(initial=np.inf)), comm)))
     r = r * shrink
     ri, rj = r[a], r[b]
     bonded = dist - ri - rj <= spec.bond_tolerance * np.minimum(ri, rj)
@@ -316,7 +337,7 @@ def _setup(eng, seed: int, n: int, radii: tuple[float, float], lx: float, ly: fl
             "fix twod all enforce2d",
             "timestep 0.05",
             "min_style fire",
-            "min_modify tmax 20 norm max",
+            f"min_modify tmax 20 norm {FORCE_NORM}",
             "thermo_style custom step pe ke fmax press",
             "thermo 0",
         ],
@@ -356,9 +377,15 @@ def _create_disks(eng, seed: int, n: int, radii: tuple[float, float], cell: tupl
         raise EngineError(f"packing setup: created {eng.natoms()} of {n} disks")
 
 
-def _quench(eng, ftol: float) -> int:
+def _quench(eng, ftol: float, n: int) -> int:
+    """FIRE until the RMS force per disk is below ``ftol`` (norm :data:`FORCE_NORM`); its step count.
+
+    (With ``FORCE_NORM = "max"``, the former criterion kept for ``benchmarks/bench_packing_scale.py``,
+    ``ftol`` is the largest force on a disk instead.)
+    """
     before = eng.timestep
-    eng.command(f"minimize 0 {ftol!r} 1000000 10000000", where="packing quench")
+    scale = math.sqrt(n) if FORCE_NORM == "two" else 1.0  # LAMMPS's two-norm is over all N disks
+    eng.command(f"minimize 0 {ftol * scale!r} 1000000 10000000", where="packing quench")
     return eng.timestep - before
 
 

@@ -82,7 +82,7 @@ PACKING = [
     ("ftol = -1e-4", r"\[packing\] ftol=-0.0001 must be"),  # as written, not the deck's 10 x ftol
     ("ftol = nan", r"\[packing\] ftol=nan must be"),
     ("ftol = 0.01", r"\[packing\] ftol=0.01 must be .* target_overlap=0.0005\)"),
-    ("target_overlap = 1e-5", r"\[packing\] ftol=0.0001 \(default\) must be .*target_overlap=1e-05"),
+    ("target_overlap = 5e-6", r"\[packing\] ftol=8e-06 \(default\) must be .*target_overlap=5e-06"),
     ("size_ratio = 0.5", r"\[packing\] size_ratio=0.5 must be a finite number in \[1, 10\]"),
     ("size_ratio = inf", r"\[packing\] size_ratio=inf must be"),
     ("size_ratio = 100", r"\[packing\] size_ratio=100 must be"),

@@ -9,6 +9,7 @@ shrink, no overlap after it.
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -75,9 +76,11 @@ def test_protocol_stops_at_the_target_overlap_in_force_balance(pack2k):
     # the stop rule of _jam: |mean overlap - target| <= 0.3 target, reached within max_secant steps
     assert abs(stats["mean_overlap"] - spec.target_overlap) <= 0.3 * spec.target_overlap
     assert 1 <= stats["secant_steps"] < spec.max_secant
-    # FIRE stopped on its force tolerance: largest force <= ftol (unit contact stiffness, so the
-    # mean contact force is the mean overlap); residual_force is that ratio
-    assert stats["residual_force"] * stats["mean_overlap"] <= spec.ftol * (1 + 1e-9)
+    # FIRE stopped on its force tolerance: RMS force per disk <= ftol (unit contact stiffness, so
+    # the mean contact force is the mean overlap); residual_rms is that ratio. The largest force
+    # (residual_force) is not bounded by ftol, but it is by the RMS times sqrt(N)
+    assert stats["residual_rms"] * stats["mean_overlap"] <= spec.ftol * (1 + 1e-9)
+    assert stats["residual_rms"] <= stats["residual_force"] <= stats["residual_rms"] * math.sqrt(pack2k.n)
     # just above jamming: random close packing of 2D disks of size ratio 1.66 is ~0.84 (measured
     # 0.840-0.842 at 2k-16k over seeds); the last secant fraction is jammed at overlap ~5e-4, i.e.
     # phi - phi_J ~ 6e-4, and the insertion fraction 0.85 is an upper bound
