@@ -1,12 +1,13 @@
 """Will a run fit in memory? An estimate of the peak memory per rank against N, checked up front.
 
-The estimate is fitted to the peaks measured with ``benchmarks/bench_scaling.py`` and
-``bench_million.py`` (docs/performance.md, "Cost growth"; whole runs, the loading stage's dynamics planning
-being the peak): 143 MiB at 4k disks on 1 rank, 156 / 222 MiB per rank at 16k / 64k on 2 ranks,
-1.68 GiB per rank at 965k disks on 2 ranks (a lattice, 6 bonds per disk: an upper bound for a
-random packing's 4.15). Memory per rank grows with N / P: about :data:`BASE_MIB` of interpreter,
-numpy, scipy and LAMMPS plus :data:`KIB_PER_DISK` per disk of the rank's share, which bounds every
-measured figure (by 0.5-8 %; 34 % over at 64k on 1 rank).
+The estimate bounds the peaks measured on whole runs (docs/performance.md, "Cost growth" and "One
+million disks"): 143 MiB at 4k disks on 1 rank, 156 / 222 MiB per rank at 16k / 64k on 2 ranks
+(measured with the damped-dynamics loading), and 5,385 MiB per rank for the whole ``run`` of
+1,000,000 disks on 2 ranks (2026-12-18, the static solver; the peak is the calibration's static
+solves on the run's own packing, ~3.4 GiB during the loading). Memory per rank grows with N / P:
+about :data:`BASE_MIB` of interpreter, numpy, scipy and LAMMPS plus :data:`KIB_PER_DISK` per disk
+of the rank's share, which is 2 % above the 1M peak and above every smaller one (by 1.2-2.1x; those
+were measured before the static solver, which holds more per disk).
 
 Available memory is the kernel's ``MemAvailable`` (``/proc/meminfo``: free plus reclaimable page
 cache), else the free physical pages (``os.sysconf``). Under MPI the ranks on rank 0's node share
@@ -22,8 +23,8 @@ __all__ = ["BASE_MIB", "KIB_PER_DISK", "estimate_mib_per_rank", "available_mib",
 #: Memory of a rank before any disk (MiB): interpreter, numpy, scipy, h5py, LAMMPS.
 BASE_MIB = 130.0
 #: Peak memory per disk of a rank's share (KiB): arrays, LAMMPS atoms, bonds, neighbour lists,
-#: the coarse-grid operators.
-KIB_PER_DISK = 3.5
+#: the static solver's block factors and coarse operator (the calibration's two anchors at once).
+KIB_PER_DISK = 11.0
 
 
 def estimate_mib_per_rank(n: int, ranks: int = 1) -> float:

@@ -177,21 +177,23 @@ def test_bad_option_is_named_as_the_option(checked, args, message):
 def test_memory_shortfall_names_the_option_estimate_and_available(checked, monkeypatch):
     monkeypatch.setattr(memory, "available_mib", lambda: 1024.0)
     err = checked(["run", "CASE", "--particles", "1000000000"])
-    assert _search(r"--particles=1000000000 needs about 3.26 TiB of memory \(on 1 rank\) but 1 GiB", err)
+    assert _search(r"--particles=1000000000 needs about 10.2 TiB of memory \(on 1 rank\) but 1 GiB", err)
     assert "more nodes" in err
 
 
 def test_memory_shortfall_of_the_case_names_the_case_key(checked, monkeypatch):
     monkeypatch.setattr(memory, "available_mib", lambda: 200.0)
     err = checked(["run", "CASE"], {"packing": "particles = 100000"})
-    assert _search(r"case.toml: \[packing\] particles=100000 needs about 472 MiB .* but 200 MiB", err)
+    assert _search(r"case.toml: \[packing\] particles=100000 needs about 1.18 GiB .* but 200 MiB", err)
 
 
 def test_memory_estimate_bounds_the_measured_peaks():
-    # README figures (MiB per rank): the estimate is at most 10 % above each, never below
-    for n, ranks, measured in ((4000, 1, 143), (16000, 2, 156), (64000, 2, 222), (964737, 2, 1724)):
-        est = memory.estimate_mib_per_rank(n, ranks)
-        assert measured <= est <= 1.1 * measured, (n, ranks, est)
+    # measured peaks (MiB per rank, toolkit/pipeline/memory.py): never below any, and within 10 % of
+    # the largest (the one a refusal is about; the small ones were measured before the static solver)
+    for n, ranks, measured in ((4000, 1, 143), (16000, 2, 156), (64000, 2, 222)):
+        assert measured <= memory.estimate_mib_per_rank(n, ranks), (n, ranks)
+    est = memory.estimate_mib_per_rank(1_000_000, 2)
+    assert 5385 <= est <= 1.1 * 5385, est
     assert memory.memory_shortfall(1000, 1) is None or memory.available_mib() < 200
 
 
