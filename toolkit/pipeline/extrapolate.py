@@ -590,6 +590,16 @@ def _target(
     value, sigma = e_inf["value"], e_inf["sigma"]
     limit = f"{100 * value:.2f} +- {100 * sigma:.2f} %" if sigma is not None else f"{100 * value:.2f} %"
     if value >= target:
+        if sigma is not None and value - sigma < target:  # the limit's 1-sigma band spans the target
+            return {
+                "particles": None,
+                "seconds": None,
+                "reachable": None,
+                "note": (
+                    f"undetermined: the DEM converges to {limit} from the FFT tensor, a band that "
+                    "spans the target (larger sizes narrow it)"
+                ),
+            }
         return {
             "particles": None,
             "seconds": None,
@@ -678,7 +688,9 @@ def study_extrapolation(
         - ``targets``: {"0.05": {particles, seconds, reachable, note}, "0.03": ..., "0.01": ...}:
           reachable when a measured size already is at or below the target, or when the limit plus
           its 1-sigma is below it (then particles is where the fitted curve first falls to it, and
-          seconds the time model's there); else particles and seconds are None and the note says why;
+          seconds the time model's there); reachable None (undetermined) when the limit is above
+          the target but its 1-sigma band spans it; else False; particles and seconds are None
+          unless reachable, and the note says why;
         - ``curve``: {particles, seconds, error, error_lo, error_hi}, what ``study.png`` draws.
     """
     tol, sizes = size_data(settings, runs)

@@ -217,7 +217,19 @@ def test_limit_within_1_sigma_of_the_target_is_not_reachable():
     if e["value"] < 0.05 <= e["value"] + e["sigma"]:
         assert not t["reachable"] and t["particles"] is None and "within 1 sigma" in t["note"]
     else:  # the drawn noise put the limit elsewhere: the rule is the same, stated from the other side
-        assert t["reachable"] == (e["value"] + e["sigma"] < 0.05)
+        v, s = e["value"], e["sigma"]
+        expected = True if v + s < 0.05 else (None if v - s < 0.05 else False)
+        assert t["reachable"] is expected, (v, s, t)
+
+
+def test_a_limit_whose_band_spans_the_target_leaves_it_undetermined():
+    # the limit above the target but its 1-sigma band across it: neither reachable nor not
+    fit_block = {"value": 0.058, "sigma": 0.059, "method": "..."}
+    t = ex._target(0.01, None, None, [(1000, 1.0, 0.2)], fit_block, None)
+    assert t["reachable"] is None and t["particles"] is None and t["note"].startswith("undetermined: ")
+    t = ex._target(0.01, None, None, [(1000, 1.0, 0.2)], {"value": 0.058, "sigma": 0.01, "method": "."}, None)
+    assert t["reachable"] is False
+    assert t["note"].startswith("not reachable: the DEM converges to 5.80 +- 1.00 %")
 
 
 def test_particles_to_reach_a_target_agree_with_the_closed_form():
