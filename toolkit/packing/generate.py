@@ -22,11 +22,12 @@ Protocol (chosen for speed at equal quality; figures measured on this project's 
    a force-balanced packing just above jamming.
 4. **Size.** All lengths are scaled to the physical sample, then every radius is shrunk by the one
    factor that removes the last overlap, so the bonded reference is exactly stress-free. That
-   factor is an extreme value (the largest overlap of N disks), so it shrinks a little more at
-   large N: solid fraction 0.8389 at 16k and 0.8380 at 256k from the same jamming fraction 0.842
-   (a shrink of each disk by its own largest overlap instead keeps the fraction at 0.841 but opens
-   fewer near contacts: 4.19 bonds per disk instead of 4.17 and a 0.9 % stiffer network at 16k,
-   another network than today's; not done).
+   factor is an extreme value (the largest overlap of N disks), so it shrinks more at large N:
+   solid fraction 0.8389 at 16k, 0.8380 at 256k, 0.8340 at 1M (largest overlap 4.7e-3, 4.12
+   bonds per disk against 4.17 at 16k) from the same jamming fraction 0.842. A shrink of each
+   disk by its own largest overlap keeps the fraction at ~0.841 at every N but is another network
+   (4.19 bonds per disk at 16k with the same gap rule; docs/performance.md, "The whole run at one
+   million disks"); not done.
 5. **Bonds.** Every pair with gap <= ``bond_tolerance`` x the smaller radius is bonded
    (default 0.02: it captures every force-bearing contact of step 3, whose overlaps are below
    ~1% of a radius, and few open neighbours: ~4.15 bonds per disk, the isostatic 4 plus a few).
