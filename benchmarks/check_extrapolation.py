@@ -11,9 +11,10 @@ Criterion: every entry of every results file within 3 sigma_total (|measured - p
 3 sigma_total; :data:`SIGMAS` says why not 2); exit status 0 when it holds, 1 when not, 2 on bad
 input. The pulls' counts within 1 and 2 sigma and their root mean square are printed beside it.
 
-The packing size a run requested is not in results.json (``n_particles`` is the disks kept after
-tagging); it is read from the ``results.h5`` beside it (``checkpoint`` attribute ``identity``: the
-run's particles, seed and load protocol), or given with ``--particles``. Run::
+The packing size a run requested is results.json's ``n_generated`` (``n_particles`` is the disks
+kept after tagging); results written before it existed give it through the ``results.h5`` beside
+them (``checkpoint`` attribute ``identity``: the run's particles, seed and load protocol), or
+``--particles``. Run::
 
     python benchmarks/check_extrapolation.py case_results/study-001/study.json \\
         case_results/run-004/results.json
@@ -165,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--particles",
-        help="requested packing size of each results file, comma-separated (default: from results.h5)",
+        help="requested packing size of each results file, comma-separated "
+        "(default: results.json's n_generated, else results.h5)",
     )
     parser.add_argument(
         "--weights", choices=("seeds", "scatter model"), default=ex.STUDY_WEIGHTS, help="weights of the fit"
@@ -187,13 +189,15 @@ def main(argv: list[str] | None = None) -> int:
     runs = []
     for k, path in enumerate(args.results):
         ident = run_identity(path)
-        n = given[k] if given is not None else (ident or {}).get("particles")
+        res = json.loads(path.read_text())
+        n = given[k] if given is not None else res.get("n_generated", (ident or {}).get("particles"))
         if n is None:
             print(
-                f"{path}: no results.h5 with the run's identity beside it; give --particles", file=sys.stderr
+                f"{path}: no n_generated and no results.h5 with the run's identity; give --particles",
+                file=sys.stderr,
             )
             return 2
-        runs.append((str(path), json.loads(path.read_text()), int(n), ident))
+        runs.append((str(path), res, int(n), ident))
     if args.fit_max is not None:
         runs += held_out(study, args.fit_max)
     if not runs:

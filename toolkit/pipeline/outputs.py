@@ -71,6 +71,7 @@ class RunResult:
             "case": self.case.name,
             "plane": self.case.plane,
             "n_particles": int(self.packing.n),
+            "n_generated": int(self.tag_report.n_before),  # the packing size asked for, before tagging
             "n_bonds": int(self.packing.n_bonds),
             "coordination": float(self.packing.coordination),
             "fractions": {

@@ -385,6 +385,10 @@ def test_check_script_refits_the_study_and_judges_runs_at_other_sizes(tmp_path, 
     (tmp_path / "good" / "results.h5").unlink()
     assert check.main([str(study_json), str(good)]) == 2
     assert check.main([str(study_json), str(good), "--particles", str(n)]) == 0
+    # results.json's own n_generated (runs since it exists) needs neither
+    res = json.loads(good.read_text())
+    good.write_text(json.dumps({**res, "n_generated": n}))
+    assert check.main([str(study_json), str(good)]) == 0
 
 
 def test_check_script_holds_the_largest_sizes_out_of_the_fit_and_judges_them(tmp_path, capsys):
