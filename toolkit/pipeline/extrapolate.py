@@ -340,6 +340,8 @@ def fit_convergence(
     noise only. The fit runs in units of the largest mean entry (well scaled), from the best p of a
     grid with ``Cinf`` and ``a`` solved linearly for each p.
     """
+    # long: the residual and its Jacobian are closures over the scaled data of this one fit, read
+    # top to bottom with it (checks, weights, start, least squares, covariance, order on a bound)
     from scipy.optimize import least_squares
 
     N = np.asarray(particles, float)
@@ -693,6 +695,7 @@ def study_extrapolation(
           unless reachable, and the note says why;
         - ``curve``: {particles, seconds, error, error_lo, error_hi}, what ``study.png`` draws.
     """
+    # long: the docstring is the schema of the JSON block (36 lines); the body fills it in order
     tol, sizes = size_data(settings, runs)
     particles = [s["particles"] for s in sizes]
     C_ref = None if C_fft is None else np.asarray(C_fft, float)
