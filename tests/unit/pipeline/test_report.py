@@ -99,7 +99,9 @@ def build_result(tmp_path, *, fullfield: bool = True) -> RunResult:
         ff = solve_effective(labels, bulk, shear, plane=case.plane)
         timing["fullfield"] = 0.75
     packing = SimpleNamespace(n=1234, n_bonds=2901, coordination=2 * 2901 / 1234)
-    tag_report = SimpleNamespace(image_fractions=IMAGE_FRACTIONS, particle_fractions=PARTICLE_FRACTIONS)
+    tag_report = SimpleNamespace(
+        image_fractions=IMAGE_FRACTIONS, particle_fractions=PARTICLE_FRACTIONS, n_before=1300
+    )
     cal = SimpleNamespace(phases=phases)
     return RunResult(case, None, packing, tag_report, cal, dem, target, est_real, timing, False, ff)
 
@@ -261,3 +263,8 @@ def test_the_report_is_reproducible_from_results_json(tmp_path):
     again = json.loads(json.dumps(d, allow_nan=False))
     assert render_report(again) == render_report(d)
     assert render_report(d).endswith("\n")
+
+
+def test_results_json_names_the_size_asked_for_beside_the_disks_kept(results):
+    # n_generated: the packing size before tagging (what --particles asked); n_particles: what tagging kept
+    assert results["n_generated"] == 1300 and results["n_particles"] == 1234
