@@ -263,9 +263,9 @@ def _bonded(spec: PackingSpec, atoms, box, r_max: float, comm):
     cell = (0.0, spec.size[0], 0.0, spec.size[1])
     a, b, dist = _pairs_once(x, y, tag, nlocal, 2 * r_max * factor * (1 + spec.bond_tolerance))
     ratio = dist / (r[a] + r[b])
+    shrink = float(min(1.0, reduce.minimum(float(ratio.min(initial=np.inf)), comm)))
     max_overlap = reduce.maximum(float(np.max(1 - ratio, initial=-np.inf)), comm)
     max_overlap = float(max_overlap) if math.isfinite(max_overlap) else 0.0
-    shrink = float(min(1.0, reduce.minimum(float(ratio.min(initial=np.inf)), comm)))
     r = r * shrink
     ri, rj = r[a], r[b]
     bonded = dist - ri - rj <= spec.bond_tolerance * np.minimum(ri, rj)

@@ -44,6 +44,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from toolkit.pipeline.outputs import tensor_error
+
 __all__ = [
     "ENTRIES",
     "MODEL",
@@ -55,7 +57,6 @@ __all__ = [
     "fit_convergence",
     "size_data",
     "fit_time",
-    "tensor_error_norm",
     "particles_to_reach",
     "study_extrapolation",
     "table_lines",
@@ -524,13 +525,6 @@ def fit_time(particles: Sequence[int], seconds: Sequence[float]) -> dict | None:
     return {"c": float(math.exp(logc)), "q": float(q), "rms_log": rms, "sizes": N[keep].astype(int).tolist()}
 
 
-def tensor_error_norm(C, C_ref) -> np.ndarray:
-    """``||C - C_ref||_F / ||C_ref||_F`` of (..., 3, 3) tensors against one (3, 3) reference."""
-    C = np.asarray(C, float)
-    ref = np.asarray(C_ref, float)
-    return np.linalg.norm(C - ref, axis=(-2, -1)) / np.linalg.norm(ref)
-
-
 def _error_of_entries(v, C_ref) -> np.ndarray:
     """e of (..., 6) entry vectors (off-diagonals counted twice, as in the full tensor's norm)."""
     d = np.asarray(v, float) - _vec(C_ref)
@@ -768,7 +762,7 @@ def study_extrapolation(
         return out
     out["e_inf"] = _limit_error(fit, C_ref)
     measured = [
-        (s["particles"], s["time_cold"], float(tensor_error_norm(s["C_runs"].mean(axis=0), C_ref)))
+        (s["particles"], s["time_cold"], tensor_error(s["C_runs"].mean(axis=0), C_ref)["C"])
         for s in sizes
     ]
     out["targets"] = {f"{t:g}": _target(t, fit, C_ref, measured, out["e_inf"], time) for t in TARGETS}
