@@ -22,7 +22,7 @@ with its legend and the physical sample size, and the plane interpretation of th
     particles = 16000            # 50 .. 2^31 - 1, and what this machine's memory holds
     size_ratio = 1.66            # r_max / r_min, 1 .. 10
     seed = 1                     # 1 .. 2^31 - 1
-    bond_tolerance = 0.02        # bond pairs with gap <= this x the smaller radius
+    bond_tolerance = 0.017       # bond pairs with gap <= this x the smaller radius (after the shrink)
 
     [phases.quartz]
     mineral = "quartz"           # or E = .., nu = .. or K = .., G = .. (Pa); or void = true

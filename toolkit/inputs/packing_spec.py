@@ -59,7 +59,7 @@ class PackingSpec:
     size_ratio: float = 1.66
     seed: int = 1
     fraction: float = 0.85
-    bond_tolerance: float = 0.02
+    bond_tolerance: float = 0.017
     target_overlap: float = 5e-4
     ftol: float = 8e-6
     max_secant: int = 12

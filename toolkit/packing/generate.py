@@ -3,9 +3,11 @@
 Protocol (chosen for speed at equal quality; figures measured on this project's 2-core machine)
 -----------------------------------------------------------------------------------------------
 1. **Insertion.** N radii uniform in [r_min, r_max] (r_max / r_min = ``size_ratio``) and N centres
-   uniform in a periodic cell of the sample's aspect ratio, at solid fraction ``fraction``
-   (default 0.85, just above jamming), from the case seed (``numpy.random.Generator``). The disks
-   overlap; nothing else is needed because step 2 removes the overlaps as fast as a sequential
+   in a periodic cell of the sample's aspect ratio, at solid fraction ``fraction`` (default 0.85,
+   just above jamming), from the case seed (``numpy.random.Generator``). The centres are
+   stratified: the cell is cut into blocks of about :data:`BLOCK` disks, each block receives its
+   share of the disks (counts differ by at most one), uniform inside it. The disks overlap;
+   nothing else is needed because step 2 removes the overlaps as fast as a sequential
    non-overlapping insertion followed by compression would, without its ~30x cost (a ``fix deform``
    compression + damped relaxation took 64-112 s for 4k disks here). Every rank reads the random
    stream in chunks and creates only the disks of its own LAMMPS sub-domain, so no rank holds
@@ -20,17 +22,13 @@ Protocol (chosen for speed at equal quality; figures measured on this project's 
 3. **Approach to jamming.** A few secant steps in solid fraction (``change_box ... remap`` +
    quench) until the mean contact overlap is ``target_overlap`` (default 5e-4 of the mean radius):
    a force-balanced packing just above jamming.
-4. **Size.** All lengths are scaled to the physical sample, then every radius is shrunk by the one
-   factor that removes the last overlap, so the bonded reference is exactly stress-free. That
-   factor is an extreme value (the largest overlap of N disks), so it shrinks more at large N:
-   solid fraction 0.8389 at 16k, 0.8380 at 256k, 0.8340 at 1M (largest overlap 4.7e-3, 4.12
-   bonds per disk against 4.17 at 16k) from the same jamming fraction 0.842. A shrink of each
-   disk by its own largest overlap keeps the fraction at ~0.841 at every N but is another network
-   (4.19 bonds per disk at 16k with the same gap rule; docs/performance.md, "The whole run at one
-   million disks"); not done.
-5. **Bonds.** Every pair with gap <= ``bond_tolerance`` x the smaller radius is bonded
-   (default 0.02: it captures every force-bearing contact of step 3, whose overlaps are below
-   ~1% of a radius, and few open neighbours: ~4.15 bonds per disk, the isostatic 4 plus a few).
+4. **Size.** All lengths are scaled to the physical sample, then every disk is shrunk by its own
+   largest overlap (:func:`own_overlaps`), so no overlap is left and the bonded reference is exactly
+   stress-free. See :data:`SHRINK` for why not one factor for all disks.
+5. **Bonds.** Every pair with gap <= ``bond_tolerance`` x the smaller radius after the shrink is
+   bonded (default 0.017: it captures every force-bearing contact of step 3, whose overlaps are
+   below ~1% of a radius, and few open neighbours: ~4.16 bonds per disk, the isostatic 4 plus a
+   few; with the former uniform shrink the same network took 0.02).
 6. **Order.** Disks are numbered by horizontal strip (about one mean diameter high), then by x:
    a spatial order independent of the rank count. Under MPI each rank keeps a contiguous range
    of strips (a distributed packing, :mod:`toolkit.mpi.blocks`); nothing per atom is ever gathered.
@@ -60,6 +58,7 @@ __all__ = [
     "PackingStats",
     "make_packing",
     "bond_pairs",
+    "own_overlaps",
 ]
 
 log = logging.getLogger(__name__)
@@ -76,6 +75,16 @@ log = logging.getLogger(__name__)
 #: the forces are summed in another order, so it is not the unsorted packing of that seed.
 SORT_EVERY = 100
 
+#: disks per block of the stratified insertion (step 1 of the module notes). A uniform insertion
+#: has the density fluctuations of a Poisson field at every wavelength; the quench must move disks
+#: across the cell to even out the longest, and at 256k it had not when the RMS criterion was met:
+#: 0.99 % rattlers against 1.33 +- 0.11 % at 16k, the overlaps' 99th percentile 3.6 x their mean
+#: against 3.2, and more density fluctuation at wavelengths above 20 diameters. Blocks of 1024
+#: disks (about 30 diameters) remove the fluctuations above that scale and leave the smaller ones
+#: as they were; measured in docs/performance.md, "Packing at scale". 0: no blocks (the former
+#: insertion, for the benchmark).
+BLOCK = 1024
+
 #: FIRE's stopping norm: ``two``, the Euclidean norm of the global force vector, i.e. the RMS
 #: force per disk times sqrt(N). The largest force on any disk (``max``, used before) is an
 #: extreme value over N disks: near jamming a few disks rearrange at any time, so the quench
@@ -86,12 +95,20 @@ SORT_EVERY = 100
 #: scatter (docs/performance.md, "Packing at scale").
 FORCE_NORM = "two"
 
+#: how step 4 removes the overlaps: ``each`` disk by its own largest overlap, or all by one
+#: ``uniform`` factor, the largest overlap of the N disks (the former rule, kept for
+#: ``benchmarks/bench_packing_scale.py``). The uniform factor is an extreme value over N disks, so the
+#: solid fraction it leaves falls as N grows (0.8389 at 16k, 0.8380 at 256k, 0.8340 at 1M, from
+#: jamming fractions 0.8416-0.8419) and the bond gaps open by it; the shrink of each disk depends on
+#: its own contacts only, the same at every N (docs/performance.md, "Packing at scale").
+SHRINK = "each"
+
 #: what the packing's meta calls the protocol; part of the packing cache's key (another protocol,
 #: another packing of the same seed)
 PROTOCOL = (
-    "random overlapping insertion; FIRE quench of gran/hooke repulsion to an RMS force, atoms "
-    f"sorted every {SORT_EVERY} steps; "
-    "secant in fraction; uniform shrink; gap bonding"
+    f"random overlapping insertion stratified in blocks of {BLOCK} disks; FIRE quench of gran/hooke "
+    f"repulsion to an RMS force, atoms sorted every {SORT_EVERY} steps; "
+    "secant in fraction; shrink of each disk by its largest overlap; gap bonding"
 )
 
 
@@ -153,9 +170,10 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
         seconds["insert"] = time.perf_counter() - t0
         jam = _jam(eng, spec, r_max, r_mean, seconds, progress, t0)
         t1 = time.perf_counter()
+        shrink, max_overlap = _shrink_each(eng, comm, r_max)
         atoms = _atoms(eng)
         box = eng.box()
-    packing, shrink, max_overlap = _bonded(spec, atoms, box, r_max, comm)
+    packing = _bonded(spec, atoms, box, r_max, comm)
     seconds["bond"] = time.perf_counter() - t1
     seconds["total"] = time.perf_counter() - t0
     mean_force = jam.overlap if jam.overlap > 0 else float("nan")  # unit contact stiffness
@@ -248,8 +266,49 @@ def _jam(eng, spec: PackingSpec, r_max: float, r_mean: float, seconds: dict, pro
     return _Jammed(fraction, history, overlap, contacts, fmax, frms, ke, total_steps)
 
 
+def _shrink_each(eng, comm, r_max: float) -> tuple[float, float]:
+    """Step 4's shrink: every disk by its own largest overlap. (mean radius ratio, largest overlap).
+
+    A disk i whose contacts overlap by delta_ij = 1 - d_ij / (r_i + r_j) becomes
+    r_i (1 - max_j delta_ij); then r_i' + r_j' <= (r_i + r_j)(1 - delta_ij) = d_ij for every
+    pair, so no overlap is left, and a pair that is the largest overlap of both its disks just
+    touches. Each rank shrinks its local disks (their neighbours are all among its local and
+    ghost atoms: the ghost cutoff exceeds 2 r_max); ``run 0`` then sends the new radii to the
+    ghosts. Collective.
+    """
+    x, y, r, tag, nlocal = _atoms(eng)
+    worst = own_overlaps(x, y, r, nlocal, 2 * r_max)
+    largest = float(reduce.maximum(float(worst.max(initial=0.0)), comm))
+    if SHRINK == "uniform":  # the former rule, kept for benchmarks/bench_packing_scale.py
+        worst[:] = largest
+    if nlocal:
+        eng.atom_array("radius", rows=nlocal)[:] = r[:nlocal] * (1 - worst)
+    eng.command("run 0 post no")  # the ghosts' radii, from their owners
+    before, after = reduce.total(np.array([r[:nlocal].sum(), (r[:nlocal] * (1 - worst)).sum()]), comm)
+    return float(after / before) if before > 0 else 1.0, largest
+
+
+def own_overlaps(x, y, r, nlocal: int, cutoff: float) -> np.ndarray:
+    """Each of the first ``nlocal`` disks' largest overlap 1 - d / (r_i + r_j) over its contacts (0: none).
+
+    The other rows are ghosts (images: no periodic wrap here); ``cutoff`` >= the largest r_i + r_j.
+    """
+    from scipy.spatial import cKDTree
+
+    worst = np.zeros(nlocal)
+    if nlocal == 0:
+        return worst
+    pairs = cKDTree(np.column_stack([x, y])).query_pairs(cutoff, output_type="ndarray")
+    a, b = pairs[:, 0], pairs[:, 1]
+    delta = 1 - np.hypot(x[a] - x[b], y[a] - y[b]) / (r[a] + r[b])
+    for end in (a, b):
+        hit = (end < nlocal) & (delta > 0)
+        np.maximum.at(worst, end[hit], delta[hit])
+    return worst
+
+
 def _bonded(spec: PackingSpec, atoms, box, r_max: float, comm):
-    """Steps 4-6 on this rank's atoms: (packing in the global order, shrink factor, max overlap).
+    """Steps 5-6 on this rank's atoms (shrunk, :func:`_shrink_each`): the packing in the global order.
 
     ``atoms`` are :func:`_atoms` of the jammed state, ``box`` the reduced cell (lo, hi). Collective.
     """
@@ -262,11 +321,6 @@ def _bonded(spec: PackingSpec, atoms, box, r_max: float, comm):
     r = r * factor
     cell = (0.0, spec.size[0], 0.0, spec.size[1])
     a, b, dist = _pairs_once(x, y, tag, nlocal, 2 * r_max * factor * (1 + spec.bond_tolerance))
-    ratio = dist / (r[a] + r[b])
-    shrink = float(min(1.0, reduce.minimum(float(ratio.min(initial=np.inf)), comm)))
-    max_overlap = reduce.maximum(float(np.max(1 - ratio, initial=-np.inf)), comm)
-    max_overlap = float(max_overlap) if math.isfinite(max_overlap) else 0.0
-    r = r * shrink
     ri, rj = r[a], r[b]
     bonded = dist - ri - rj <= spec.bond_tolerance * np.minimum(ri, rj)
     bond_tags = np.column_stack([tag[a[bonded]], tag[b[bonded]]])
@@ -274,7 +328,7 @@ def _bonded(spec: PackingSpec, atoms, box, r_max: float, comm):
     x, y, r, bonds = _spatial_order(
         comm, x[:nlocal], y[:nlocal], r[:nlocal], tag[:nlocal], bond_tags, spec.size, strip, spec.n
     )
-    return blocks.make_part(comm, x, y, r, bonds, cell), shrink, max_overlap
+    return blocks.make_part(comm, x, y, r, bonds, cell)
 
 
 def _meta(spec: PackingSpec, stats: PackingStats, packing: Packing, comm) -> dict:
@@ -449,9 +503,11 @@ def _insertion_stream(seed: int, n: int, radii: tuple[float, float], cell=None, 
     """The insertion's random numbers one chunk at a time: (first index, radii, centres or None).
 
     One ``numpy.random.default_rng(seed)`` stream holds the n radii, uniform in ``radii``, then
-    the n centres, uniform in the cell ``(lx, ly)``, a disk's x and y consecutive (the layout of
-    ``uniform(0, 1, (n, 2))``). Each value takes one 64-bit PCG64 output, so the centres are
-    read by a second generator advanced by n. The chunks are the :func:`_chunk_ranges` blocks of
+    the n centres, a disk's x and y consecutive (the layout of ``uniform(0, 1, (n, 2))``),
+    stratified: the cell is cut into :func:`_blocks` blocks of about :data:`BLOCK` disks, disk i
+    goes into block floor(i B / n) (so the counts differ by at most one) and is uniform inside it.
+    Each value takes one 64-bit PCG64 output, so the centres are read by a second generator
+    advanced by n. The chunks are the :func:`_chunk_ranges` blocks of
     at most ``chunk`` (default :data:`CHUNK`) disks; concatenated they equal the one-shot draws
     bit for bit, whatever the chunk size. Without ``cell`` only the radii are drawn.
     """
@@ -461,10 +517,26 @@ def _insertion_stream(seed: int, n: int, radii: tuple[float, float], cell=None, 
     if cell is not None:
         centre_rng = np.random.default_rng(seed)
         centre_rng.bit_generator.advance(n)
+        nbx, nby = _blocks(n, cell)
+        size = np.array([cell[0] / nbx, cell[1] / nby])
     for a, b in _chunk_ranges(n, chunk):
         radius = radius_rng.uniform(radii[0], radii[1], b - a)
-        pos = None if centre_rng is None else centre_rng.uniform(0.0, 1.0, (b - a, 2)) * cell
+        pos = None
+        if centre_rng is not None:
+            block = (np.arange(a, b, dtype=np.int64) * (nbx * nby)) // n  # disk i -> block floor(i B / n)
+            corner = np.column_stack([block % nbx, block // nbx]) * size
+            pos = corner + centre_rng.uniform(0.0, 1.0, (b - a, 2)) * size
         yield a, radius, pos
+
+
+def _blocks(n: int, cell: tuple[float, float]) -> tuple[int, int]:
+    """Blocks (nbx, nby) of the stratified insertion: about :data:`BLOCK` disks each, about square."""
+    lx, ly = cell
+    if BLOCK <= 0:  # one block: the former uniform insertion (benchmarks/bench_packing_scale.py)
+        return 1, 1
+    count = max(1, round(n / BLOCK))
+    nby = max(1, round(math.sqrt(count * ly / lx)))
+    return max(1, round(count / nby)), nby
 
 
 def _radius_totals(seed: int, n: int, radii: tuple[float, float], *, chunk: int | None = None):

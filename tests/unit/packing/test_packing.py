@@ -95,7 +95,8 @@ def test_no_overlap_after_shrink_and_bonds_obey_the_gap_rule(pack2k):
     gaps, i, j = _min_image_gaps(p)
     r_small = np.minimum(p.radius[i], p.radius[j])
     assert gaps.min() >= -1e-12 * p.radius.mean()  # exactly stress-free reference (rounding only)
-    expected = {(a, b) for a, b in zip(i[gaps <= 0.02 * r_small], j[gaps <= 0.02 * r_small], strict=True)}
+    tol = SPEC2K.bond_tolerance
+    expected = {(a, b) for a, b in zip(i[gaps <= tol * r_small], j[gaps <= tol * r_small], strict=True)}
     assert {tuple(b) for b in p.bonds.tolist()} == expected  # brute force O(N^2) agrees with the tree
 
 
@@ -106,6 +107,36 @@ def test_serial_packing_is_in_strip_order(pack2k):
     assert pack2k.part is None
 
 
+def _stratified(u, n, cell, block=1024):
+    """The stratified centres of n disks from their uniform draws u in [0, 1)^2 (one-shot reference)."""
+    count = max(1, round(n / block))
+    nby = max(1, round(math.sqrt(count * cell[1] / cell[0])))
+    nbx = max(1, round(count / nby))
+    b = np.arange(n) * (nbx * nby) // n
+    size = np.array(cell) / [nbx, nby]
+    return np.column_stack([b % nbx, b // nbx]) * size + u * size
+
+
+@pytest.mark.parametrize(
+    ("n", "cell"), [(2000, (91.5, 45.25)), (70001, (91.5, 45.25)), (256000, (500.0, 500.0))]
+)
+def test_stratified_insertion_fills_every_block_equally(n, cell):
+    from toolkit.packing.generate import BLOCK, _blocks, _insertion_stream
+
+    nbx, nby = _blocks(n, cell)
+    assert abs(nbx * nby - n / BLOCK) <= max(nbx, nby) and 0.5 < (cell[0] / nbx) / (cell[1] / nby) < 2
+    pos = np.concatenate([c[2] for c in _insertion_stream(7, n, (0.75, 1.25), cell, chunk=5000)])
+    assert np.all((pos >= 0) & (pos <= cell))
+    bx = np.minimum((pos[:, 0] / (cell[0] / nbx)).astype(int), nbx - 1)
+    by = np.minimum((pos[:, 1] / (cell[1] / nby)).astype(int), nby - 1)
+    counts = np.bincount(by * nbx + bx, minlength=nbx * nby)
+    assert counts.max() - counts.min() <= 1 and counts.sum() == n  # stratified in count
+    # inside a block the centres are uniform: the mean and variance of the offsets are those of U(0, 1)
+    u = pos / (np.array(cell) / [nbx, nby]) - np.column_stack([bx, by])
+    assert np.all(np.abs(u.mean(axis=0) - 0.5) < 5 * math.sqrt(1 / 12 / n))
+    assert np.all(np.abs(u.var(axis=0) - 1 / 12) < 5 * math.sqrt(1 / 180 / n))
+
+
 @pytest.mark.parametrize(("n", "chunk"), [(2000, 128), (2000, 65536), (70001, 1000), (256000, None)])
 def test_insertion_stream_in_chunks_equals_the_one_shot_draws(n, chunk):
     from toolkit.packing.generate import _chunk_ranges, _insertion_stream, _radius_totals
@@ -113,7 +144,7 @@ def test_insertion_stream_in_chunks_equals_the_one_shot_draws(n, chunk):
     radii, cell = (0.75, 1.25), (91.5, 45.25)
     rng = np.random.default_rng(7)  # the previous insertion: radii, then centres, whole arrays
     radius = rng.uniform(*radii, n)
-    pos = rng.uniform(0.0, 1.0, (n, 2)) * cell
+    pos = _stratified(rng.uniform(0.0, 1.0, (n, 2)), n, cell)
     chunks = list(_insertion_stream(7, n, radii, cell, chunk=chunk))
     limit = chunk or 65536
     assert [c[0] for c in chunks] == [a for a, _ in _chunk_ranges(n, limit)]
@@ -134,7 +165,7 @@ def test_serial_packing_identical_to_the_whole_array_insertion(pack2k, monkeypat
         # radii then centres, and passes them all to one create_atoms, which keeps its own
         rng = np.random.default_rng(seed)
         radius = rng.uniform(radii[0], radii[1], n)
-        pos = rng.uniform(0.0, 1.0, (n, 2)) * cell
+        pos = _stratified(rng.uniform(0.0, 1.0, (n, 2)), n, cell)
         xyz = np.column_stack([pos, np.zeros(n)]).ravel()
         eng.create_atoms(list(range(1, n + 1)), [1] * n, xyz.tolist())
         ids = np.asarray(eng.atom_array("id", rows=eng.nlocal()), np.int64)
@@ -207,6 +238,20 @@ def test_bond_types_enumerate_phase_pairs():
     bonds = np.array([[0, 0], [0, 1], [1, 0], [0, 2], [1, 1], [1, 2], [2, 3]])
     # n = 3: (0,0)=1 (0,1)=2 (0,2)=3 (1,1)=4 (1,2)=5 (2,2)=6
     assert bond_pair_types(phase, bonds, 3).tolist() == [1, 2, 2, 3, 4, 5, 6]
+
+
+def test_each_disk_shrinks_by_its_own_largest_overlap():
+    from toolkit.packing.generate import own_overlaps
+
+    # a row of unit disks: 0-1 overlap by 2 % of r_i + r_j, 1-2 by 1 %, 3 apart; the last row is a
+    # ghost image of disk 0 beside disk 2 (overlap 3 %): it counts for the local disk 2, not for itself
+    x = np.array([0.0, 1.96, 3.94, 8.0, 5.88])
+    r = np.ones(5)
+    worst = own_overlaps(x, np.zeros(5), r, 4, 2.0)
+    assert worst == pytest.approx([0.02, 0.02, 0.03, 0.0], abs=1e-12)
+    shrunk = r[:4] * (1 - worst)
+    gaps = np.diff(x[:4]) - shrunk[:-1] - shrunk[1:]
+    assert gaps[0] == pytest.approx(0.0, abs=1e-12) and gaps.min() >= -1e-12  # 0-1: the largest of both
 
 
 def test_bond_pairs_periodic_and_tolerance():
@@ -384,15 +429,13 @@ def test_distributed_packing_is_exact_and_spatially_ordered(tmp_path, pack2k, ra
     ratio = dist / (r[pairs[:, 0]] + r[pairs[:, 1]])
     assert ratio.min() == pytest.approx(1.0, abs=1e-12)
     assert np.all(bonds[:, 0] < bonds[:, 1]) and len(np.unique(bonds, axis=0)) == len(bonds)
-    assert {tuple(b) for b in bonds.tolist()} == {tuple(b) for b in bond_pairs(x, y, r, box, 0.02).tolist()}
+    assert {tuple(b) for b in bonds.tolist()} == {
+        tuple(b) for b in bond_pairs(x, y, r, box, SPEC2K.bond_tolerance).tolist()
+    }
     assert out["n_bonds"] == len(bonds)
-    # the reduced pre-shrink statistics equal the ones of the gathered arrays (radii / shrink)
-    before = ratio * st["shrink"]
-    contact = before < 1
-    assert st["contacts_per_disk"] == pytest.approx(2 * contact.sum() / n, abs=1e-12)
-    overlap = ((1 - before[contact]) * (r[pairs[contact, 0]] + r[pairs[contact, 1]])).mean()
-    assert st["mean_overlap"] == pytest.approx(overlap / r.mean(), rel=1e-9)
-    assert st["max_overlap"] == pytest.approx(1 - st["shrink"], abs=1e-12)
+    # the shrink of each disk by its own largest overlap: the mean radius ratio is between that of
+    # the largest overlap of all and 1 (the pre-shrink geometry itself is not kept)
+    assert 1 - st["max_overlap"] < st["shrink"] < 1
     whole = network_stats(Packing(x=x, y=y, radius=r, box=box, bonds=bonds))
     for key in ("coordination", "rattlers", "disconnected"):
         assert st[key] == pytest.approx(whole[key], abs=1e-12), key
@@ -427,7 +470,11 @@ def state(eng):
 def whole(eng, seed, n, radii, cell):  # the previous insertion: all n disks on every rank
     rng = np.random.default_rng(seed)
     radius = rng.uniform(*radii, n)
-    pos = rng.uniform(0.0, 1.0, (n, 2)) * cell
+    u = rng.uniform(0.0, 1.0, (n, 2))
+    nbx, nby = tp._blocks(n, cell)  # stratified: disk i in block i B // n (test_stratified_insertion...)
+    b = np.arange(n) * (nbx * nby) // n
+    size = np.array(cell) / [nbx, nby]
+    pos = np.column_stack([b % nbx, b // nbx]) * size + u * size
     xyz = np.column_stack([pos, np.zeros(n)]).ravel().tolist()
     eng.lmp.create_atoms(n, list(range(1, n + 1)), [1] * n, xyz)
     eng.lmp.scatter_atoms("radius", 1, 1, (ctypes.c_double * n)(*radius))
