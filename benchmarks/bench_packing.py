@@ -1,8 +1,8 @@
 """Packing cost: the toolkit's protocol beside the naive one, on the same N, in one run.
 
-Toolkit protocol (toolkit.packing.generate): random insertion at fraction 0.85, FIRE quench of the compiled
-linear repulsion gran/hooke, secant steps in solid fraction to a mean overlap of 5e-4 radii,
-uniform shrink, gap bonding.
+Toolkit protocol (toolkit.packing.generate): random insertion at fraction 0.85 (stratified in blocks of
+1024 disks), FIRE quench of the compiled linear repulsion gran/hooke, secant steps in solid fraction to a
+mean overlap of 5e-4 radii, shrink of each disk by its own largest overlap, gap bonding.
 Naive protocol (the first prototype): the same random insertion at fixed fraction 0.86, FIRE
 minimisation of a harmonic overlap energy written as a lepton/sphere expression, ftol 1e-8.
 

@@ -350,16 +350,18 @@ def laminate_normal_to_y(f, k, mu) -> np.ndarray:
 def test_laminate_of_eight_layers(tmp_path, cache):
     """8 layers of moduli 4:1 (same nu2D), C11, C22, C33 within 5 % of the exact formulas.
 
-    4000 disks: a layer is ~8 disk diameters thick. Tolerance 5 % (the issue's) covers (1) the
+    8000 disks: a layer is ~11 disk diameters thick. Tolerance 5 % (the issue's) covers (1) the
     packing's own anisotropy (pure-phase C11, C22, C33 differ from isotropic by 1-2 % at 2000-4000
     disks) and (2) the rough interfaces (a disk takes the phase under its centre; the disk-area
     fractions used in the reference absorb the fraction error, not the roughness), which lower
-    C11 and raise C22 and C33 in proportion to disk size / layer thickness. Measured at 4000 disks:
-    C11 -1.7 %, C22 +0.4 %, C33 +1.8 %; at 2000 disks (5.6 disks per layer) C11 was -6.2 %. The
-    test can fail: C11 (~Voigt) and C22, C33 (~Reuss) differ by 50-300 %.
+    C11 and raise C22 and C33 in proportion to disk size / layer thickness. Measured over seeds
+    25-32 at 8000 disks: C11 -1.8 to -3.1 % (mean -2.4, sd 0.4), C22 -0.5 to +2.1 %, C33 +0.5 to
+    +2.3 %. At 4000 disks C11 was -3.4 +- 1.3 % over seeds 25-36 (-5.5 % at three of them, with the
+    protocol before the stratified insertion too): 5 % was little more than one sd away. The test
+    can fail: C11 (~Voigt) and C22, C33 (~Reuss) differ by 50-300 %.
     """
     phases = {"a": {**STIFF, "value": 0}, "b": {"K": 7.5e9, "G": 5e9, "value": 1}}
-    result = run(tmp_path, layers(8), phases, cache, seed=25, particles=4000)
+    result = run(tmp_path, layers(8), phases, cache, seed=25, particles=8000)
     check_sound(result)
     f, k, mu = realized(result)
     exact = laminate_normal_to_y(f, k, mu)

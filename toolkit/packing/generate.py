@@ -114,7 +114,11 @@ PROTOCOL = (
 
 @dataclass(frozen=True)
 class PackingStats:
-    """Quality and cost figures of a generated packing (stored in ``Packing.meta``)."""
+    """Quality and cost figures of a generated packing (stored in ``Packing.meta``).
+
+    ``max_overlap`` is the largest overlap of the jammed state, ``shrink`` the ratio of the radii's
+    sums after and before step 4 (each disk shrinks by its own largest overlap).
+    """
 
     steps: int
     seconds: dict[str, float]
@@ -139,9 +143,10 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
     first quench (step 0) and after each secant step, on every rank.
 
     No array of all disks exists on any rank: each rank creates only the disks of its LAMMPS
-    sub-domain, reading the seeded stream in chunks of :data:`CHUNK`; overlaps, the shrink factor
+    sub-domain, reading the seeded stream in chunks of :data:`CHUNK`; overlaps, each disk's shrink
     and the bonds are found by each rank from its own atoms and the ghost atoms LAMMPS holds (each
-    pair counted on one rank), and only sums, minima and maxima are reduced. The disks are then
+    pair counted on one rank; ``run 0`` sends the shrunk radii to the ghosts), and only sums,
+    minima and maxima are reduced. The disks are then
     redistributed into the global order, which is spatial and does not depend on the rank count:
     by horizontal strip about one mean diameter high (``floor(y / h)``, y in the cell), then by x.
     Rank k of P holds the strips ``[k R / P, (k + 1) R / P)`` of the R strips, so the bond graph
