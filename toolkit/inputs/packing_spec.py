@@ -43,7 +43,8 @@ class PackingSpec:
         Solid fraction at insertion, in (0.5, 0.9]; sets the nominal disk size together with n.
         The final fraction is the jamming fraction of the protocol (~0.84 for size ratio 1.66).
     bond_tolerance : float
-        Pairs with gap <= bond_tolerance x the smaller radius are bonded.
+        Pairs with gap <= bond_tolerance x the smaller radius (after each disk's shrink by its own
+        largest overlap) are bonded; 0.017 gives ~4.16 bonds per disk.
     target_overlap : float
         Mean contact overlap (in mean radii) at which compression stops.
     ftol : float

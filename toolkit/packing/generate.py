@@ -76,13 +76,14 @@ log = logging.getLogger(__name__)
 SORT_EVERY = 100
 
 #: disks per block of the stratified insertion (step 1 of the module notes). A uniform insertion
-#: has the density fluctuations of a Poisson field at every wavelength; the quench must move disks
-#: across the cell to even out the longest, and at 256k it had not when the RMS criterion was met:
-#: 0.99 % rattlers against 1.33 +- 0.11 % at 16k, the overlaps' 99th percentile 3.6 x their mean
-#: against 3.2, and more density fluctuation at wavelengths above 20 diameters. Blocks of 1024
-#: disks (about 30 diameters) remove the fluctuations above that scale and leave the smaller ones
-#: as they were; measured in docs/performance.md, "Packing at scale". 0: no blocks (the former
-#: insertion, for the benchmark).
+#: has the density fluctuations of a Poisson field at every wavelength, which the quench can only
+#: even out by moving disks across the cell; at 256k, when the RMS criterion was met, the state was
+#: less relaxed than at 16k: 0.99 % rattlers against 1.33 +- 0.11 %, the overlaps' 99th
+#: percentile 3.6 x their mean against 3.2, four times as many disks on one unbalanced contact.
+#: Blocks of 1024 disks (about 30 diameters) remove the fluctuations above that size and leave the
+#: smaller ones as they were: 1.34 % rattlers at 256k, 16k unchanged; blocks of 16 also lowered
+#: the jamming fraction and left an imprint (docs/performance.md, "Packing at scale").
+#: 0: no blocks (the former insertion, for the benchmark).
 BLOCK = 1024
 
 #: FIRE's stopping norm: ``two``, the Euclidean norm of the global force vector, i.e. the RMS
