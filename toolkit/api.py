@@ -104,6 +104,7 @@ def pack_case(
     progress line: a bad input is then the only line printed).
     """
     from toolkit.packing.generate import make_packing
+    from toolkit.pipeline.stages import sized_spec
     from toolkit.tagging import tag_packing
 
     t0 = time.perf_counter()
@@ -111,6 +112,7 @@ def pack_case(
     pmap = case_phase_map(case, require_solid=True) if case.image is not None else None  # before packing
     fractions = [pmap.fractions[n] for n in case.phase_names] if pmap is not None else None
     preflight(case, spec, fractions, particles=particles, comm=comm)
+    spec = sized_spec(case, spec, pmap)
     if started is not None:
         started()
     bonded = make_packing(spec, comm=comm)

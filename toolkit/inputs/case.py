@@ -23,6 +23,10 @@ with its legend and the physical sample size, and the plane interpretation of th
     size_ratio = 1.66            # r_max / r_min, 1 .. 10
     seed = 1                     # 1 .. 2^31 - 1
     bond_tolerance = 0.017       # bond pairs with gap <= this x the smaller radius (after the shrink)
+    sizing = "uniform"           # or "adaptive": small disks at stiffness boundaries (toolkit.packing.sizing)
+    grading = 0.2                # adaptive: largest slope of the local radius (radii per radius)
+    size_range = 3.0             # adaptive: largest / smallest local size
+    contrast = 0.5               # adaptive: |M_a - M_b| / (M_a + M_b) that makes a boundary
 
     [phases.quartz]
     mineral = "quartz"           # or E = .., nu = .. or K = .., G = .. (Pa); or void = true
@@ -78,6 +82,10 @@ _SCHEMA: dict[str, dict[str, tuple[type, ...]]] = {
         "bond_tolerance": _NUMBER,
         "target_overlap": _NUMBER,
         "ftol": _NUMBER,
+        "sizing": (str,),
+        "grading": _NUMBER,
+        "size_range": _NUMBER,
+        "contrast": _NUMBER,
     },
     "phase": {
         "mineral": (str,),
@@ -217,6 +225,11 @@ class Case:
             if overridden:
                 raise
             raise self.parameter_error("packing", exc) from None
+        if spec.sizing == "adaptive" and self.image is None:
+            raise self.parameter_error(
+                "packing",
+                ParameterError("sizing", spec.sizing, "needs an [image]: the size field is made from it"),
+            )
         return spec
 
     def parameter_error(self, table: str, exc: ParameterError) -> CaseError:

@@ -14,7 +14,10 @@ from dataclasses import dataclass
 from toolkit.errors import ParameterError
 from toolkit.inputs.params import check_int, check_number, check_particles, check_seed
 
-__all__ = ["PackingSpec", "MAX_SIZE_RATIO", "FTOL_MIN"]
+__all__ = ["PackingSpec", "MAX_SIZE_RATIO", "FTOL_MIN", "SIZINGS"]
+
+#: the ``[packing] sizing`` values (:mod:`toolkit.packing.sizing`)
+SIZINGS = ("uniform", "adaptive")
 
 
 #: Largest r_max / r_min of a packing (typical rock-like packings: 1.2 - 3).
@@ -53,6 +56,18 @@ class PackingSpec:
         stiffness x mean radius; in [1e-10, target_overlap). The default 8e-6 is the RMS at which
         the former largest-force tolerance 1e-4 ended at 16,000 disks
         (:data:`toolkit.packing.generate.FORCE_NORM`).
+    sizing : str
+        ``"uniform"``: the method's random packing, one size distribution everywhere.
+        ``"adaptive"``: the local disk size follows the image's size field
+        (:mod:`toolkit.packing.sizing`): small disks at stiffness boundaries, up to ``size_range``
+        times larger far from them, the local size changing by at most ``grading`` radii per
+        radius of distance; boundaries are phase edges whose moduli differ by the relative
+        ``contrast`` or more. The field itself (``field``) is made from the image by
+        :func:`toolkit.pipeline.stages.sized_spec`.
+    grading, size_range, contrast : float
+        The adaptive field's parameters, in (0, 1], [1, 10] and (0, 1].
+    field : SizeField or None
+        The adaptive packing's size field (not a case-file key); its digest is part of the cache key.
     """
 
     n: int = 16000
@@ -64,6 +79,11 @@ class PackingSpec:
     target_overlap: float = 5e-4
     ftol: float = 8e-6
     max_secant: int = 12
+    sizing: str = "uniform"
+    grading: float = 0.2
+    size_range: float = 3.0
+    contrast: float = 0.5
+    field: object = None
 
     def validate(self) -> None:
         """Raise :class:`~toolkit.errors.ParameterError` naming the first invalid field.
@@ -92,6 +112,11 @@ class PackingSpec:
                 "(FIRE force tolerance, in contact stiffness x mean radius)",
             )
         check_int("max_secant", self.max_secant, 1, 1000)
+        if self.sizing not in SIZINGS:
+            raise ParameterError("sizing", self.sizing, f"must be one of {', '.join(SIZINGS)}")
+        check_number("grading", self.grading, 0.0, 1.0, lo_open=True)
+        check_number("size_range", self.size_range, 1.0, MAX_SIZE_RATIO)
+        check_number("contrast", self.contrast, 0.0, 1.0, lo_open=True)
         r_max = self.nominal_radii()[1]
         if not 2 * r_max < min(self.size):
             raise ParameterError(

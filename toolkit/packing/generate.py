@@ -166,13 +166,19 @@ def make_packing(spec: PackingSpec, *, comm=None, progress=None) -> Packing:
     from toolkit.lammps.engine import Engine
 
     spec.validate()
+    if spec.sizing == "adaptive" and spec.field is None:
+        from toolkit.errors import ParameterError
+
+        raise ParameterError(
+            "sizing", spec.sizing, "needs the image's size field (toolkit.pipeline.stages.sized_spec)"
+        )
     t0 = time.perf_counter()
     radii, r_max, r_mean, lx, ly = _reduced_cell(spec)
     seconds: dict[str, float] = {}
     with Engine(comm=comm) as eng:
         comm = eng.comm  # the communicator LAMMPS runs on (world when None was given)
         reach = 2 * r_max * (1 + spec.bond_tolerance)  # farthest pair any later step looks at
-        _setup(eng, spec.seed, spec.n, radii, lx, ly, reach=reach)
+        _setup(eng, spec.seed, spec.n, radii, lx, ly, reach=reach, field=spec.field)
         seconds["insert"] = time.perf_counter() - t0
         jam = _jam(eng, spec, r_max, r_mean, seconds, progress, t0)
         t1 = time.perf_counter()
@@ -208,7 +214,7 @@ def _reduced_cell(spec: PackingSpec):
     """
     s = spec.size_ratio
     radii = (2.0 / (1 + s), 2.0 * s / (1 + s))  # reduced units: mean radius 1
-    r_max, r_mean, sum_r2 = _radius_totals(spec.seed, spec.n, radii)
+    r_max, r_mean, sum_r2 = _radius_totals(spec.seed, spec.n, radii, field=spec.field)
     lx_over_ly = spec.size[0] / spec.size[1]
     area = math.pi * sum_r2 / spec.fraction
     ly = math.sqrt(area / lx_over_ly)
@@ -355,6 +361,9 @@ def _meta(spec: PackingSpec, stats: PackingStats, packing: Packing, comm) -> dic
         "lammps_version": _lammps_version(),
         "stats": _jsonable(stats.__dict__),
     }
+    meta["sizing"] = {"mode": spec.sizing}
+    if spec.field is not None:
+        meta["sizing"].update(_jsonable(spec.field.summary()))
     meta["stats"].update(network_stats(packing, comm))
     meta["solid_fraction"] = stats.solid_fraction
     return meta
@@ -366,7 +375,9 @@ def _meta(spec: PackingSpec, stats: PackingStats, packing: Packing, comm) -> dic
 SKIN = 0.3  # neighbour skin, reduced units (mean radius 1)
 
 
-def _setup(eng, seed: int, n: int, radii: tuple[float, float], lx: float, ly: float, *, reach: float) -> None:
+def _setup(
+    eng, seed: int, n: int, radii: tuple[float, float], lx: float, ly: float, *, reach: float, field=None
+) -> None:
     """Box, this rank's disks (:func:`_create_disks`) and FIRE settings. Collective.
 
     Ghost atoms reach ``reach`` + skin beyond each subdomain. With that ghost cutoff every pair
@@ -387,7 +398,7 @@ def _setup(eng, seed: int, n: int, radii: tuple[float, float], lx: float, ly: fl
         ],
         where="packing setup",
     )
-    _create_disks(eng, seed, n, radii, (lx, ly))
+    _create_disks(eng, seed, n, radii, (lx, ly), field=field)
     eng.commands(
         [
             "set group all density/disc 1.0",
@@ -404,9 +415,29 @@ def _setup(eng, seed: int, n: int, radii: tuple[float, float], lx: float, ly: fl
         ],
         where="packing setup",
     )
+    if field is not None:
+        _scaled_masses(eng, field, (lx, ly))
 
 
-def _create_disks(eng, seed: int, n: int, radii: tuple[float, float], cell: tuple[float, float]) -> None:
+def _scaled_masses(eng, field, cell: tuple[float, float]) -> None:
+    """Adaptive sizing: each disk the mass of its unscaled size, pi (r / h)^2 (h the field at it).
+
+    FIRE's stable step is set by the lightest disks; with mass ~ r^2 the small disks of an adaptive
+    packing would cut it by the field's range squared. The masses are a minimiser's parameter
+    only (the jammed state does not depend on them); with h = 1 they are the uniform protocol's.
+    """
+    nlocal = eng.nlocal()
+    if not nlocal:
+        return
+    xyz = eng.atom_array("x", rows=nlocal)
+    scale = field.at(xyz[:, 0] / cell[0], xyz[:, 1] / cell[1])
+    radius = eng.atom_array("radius", rows=nlocal)
+    eng.atom_array("rmass", rows=nlocal)[:] = math.pi * (np.asarray(radius) / scale) ** 2
+
+
+def _create_disks(
+    eng, seed: int, n: int, radii: tuple[float, float], cell: tuple[float, float], field=None
+) -> None:
     """Create this rank's disks of the insertion stream, IDs 1..n in stream order, with their radii.
 
     Every rank reads the stream (:func:`_insertion_stream`) one chunk at a time but passes
@@ -422,7 +453,7 @@ def _create_disks(eng, seed: int, n: int, radii: tuple[float, float], cell: tupl
     hair = 1e-9 * max(cell)
     sublo, subhi = eng.subdomain()
     lo, hi = sublo[:2] - hair, subhi[:2] + hair
-    for first, radius, pos in _insertion_stream(seed, n, radii, cell):
+    for first, radius, pos in _insertion_stream(seed, n, radii, cell, field=field):
         wrapped = np.where(pos >= cell, pos - cell, pos)  # u L can round to L, which LAMMPS maps to 0
         mine = np.flatnonzero(np.all((wrapped >= lo) & (wrapped < hi), axis=1))
         xyz = np.column_stack([pos[mine], np.zeros(len(mine))]).ravel()
@@ -505,7 +536,9 @@ def _pairwise_combine(n: int, limit: int, sums) -> float:
     return first + _pairwise_combine(n - half, limit, sums)
 
 
-def _insertion_stream(seed: int, n: int, radii: tuple[float, float], cell=None, *, chunk: int | None = None):
+def _insertion_stream(
+    seed: int, n: int, radii: tuple[float, float], cell=None, *, chunk: int | None = None, field=None
+):
     """The insertion's random numbers one chunk at a time: (first index, radii, centres or None).
 
     One ``numpy.random.default_rng(seed)`` stream holds the n radii, uniform in ``radii``, then
@@ -516,19 +549,35 @@ def _insertion_stream(seed: int, n: int, radii: tuple[float, float], cell=None, 
     advanced by n. The chunks are the :func:`_chunk_ranges` blocks of
     at most ``chunk`` (default :data:`CHUNK`) disks; concatenated they equal the one-shot draws
     bit for bit, whatever the chunk size. Without ``cell`` only the radii are drawn.
+
+    With a size ``field`` (:class:`toolkit.packing.sizing.SizeField`, adaptive sizing) the same
+    two numbers per disk place it by :meth:`~toolkit.packing.sizing.SizeField.draw`: the first,
+    stratified as ``(floor(i B / n) + u) / B``, along the field's cumulative weight ``1 / h^2`` in
+    tile order (each stratum holds the same number of disks, ±1, in a compact region), the second
+    as the y offset in its pixel; the radius is the uniform draw times the field at the centre.
+    The radii then depend on the centres, which are drawn even without ``cell`` (unit cell).
     """
     chunk = CHUNK if chunk is None else chunk
     radius_rng = np.random.default_rng(seed)
     centre_rng = None
-    if cell is not None:
+    if cell is not None or field is not None:
         centre_rng = np.random.default_rng(seed)
         centre_rng.bit_generator.advance(n)
+    if cell is not None and field is None:
         nbx, nby = _blocks(n, cell)
         size = np.array([cell[0] / nbx, cell[1] / nby])
+    strata = max(1, round(n / BLOCK)) if BLOCK > 0 else 1
     for a, b in _chunk_ranges(n, chunk):
         radius = radius_rng.uniform(radii[0], radii[1], b - a)
         pos = None
-        if centre_rng is not None:
+        if field is not None:
+            draws = centre_rng.uniform(0.0, 1.0, (b - a, 2))
+            stratum = (np.arange(a, b, dtype=np.int64) * strata) // n
+            xu, yu, scale = field.draw((stratum + draws[:, 0]) / strata, draws[:, 1])
+            radius = radius * scale
+            if cell is not None:
+                pos = np.column_stack([xu * cell[0], yu * cell[1]])
+        elif centre_rng is not None:
             block = (np.arange(a, b, dtype=np.int64) * (nbx * nby)) // n  # disk i -> block floor(i B / n)
             corner = np.column_stack([block % nbx, block // nbx]) * size
             pos = corner + centre_rng.uniform(0.0, 1.0, (b - a, 2)) * size
@@ -545,7 +594,7 @@ def _blocks(n: int, cell: tuple[float, float]) -> tuple[int, int]:
     return max(1, round(count / nby)), nby
 
 
-def _radius_totals(seed: int, n: int, radii: tuple[float, float], *, chunk: int | None = None):
+def _radius_totals(seed: int, n: int, radii: tuple[float, float], *, chunk: int | None = None, field=None):
     """(max, mean, sum of squares) of the n insertion radii, equal to numpy's on the whole array.
 
     Read chunk by chunk; the sums combine the chunks' sums as numpy's pairwise summation does,
@@ -553,7 +602,7 @@ def _radius_totals(seed: int, n: int, radii: tuple[float, float], *, chunk: int 
     """
     chunk = CHUNK if chunk is None else chunk
     top, sums, squares = -math.inf, [], []
-    for _, radius, _ in _insertion_stream(seed, n, radii, chunk=chunk):
+    for _, radius, _ in _insertion_stream(seed, n, radii, chunk=chunk, field=field):
         top = max(top, float(radius.max()))
         sums.append(np.sum(radius))
         squares.append(np.sum(radius**2))

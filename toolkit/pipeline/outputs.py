@@ -74,6 +74,8 @@ class RunResult:
             "n_generated": int(self.tag_report.n_before),  # the packing size asked for, before tagging
             "n_bonds": int(self.packing.n_bonds),
             "coordination": float(self.packing.coordination),
+            # the packing's sizing: {"mode": "uniform"}, or the adaptive field's parameters and measured range
+            "sizing": dict(self.packing.meta.get("sizing", {"mode": "uniform"})),
             "fractions": {
                 "image": dict(self.tag_report.image_fractions),
                 "particles": dict(self.tag_report.particle_fractions),

@@ -153,6 +153,7 @@ def _checked_inputs(case, pmap, protocol, previous, ckpt_path, particles, seed, 
     spec = case.packing_spec(particles=particles, seed=seed)
     # solid pixels and memory for spec.n disks: decided before any packing or run folder
     preflight(case, spec, [pmap.fractions[n] for n in case.phase_names], particles=particles, comm=comm)
+    spec = stages.sized_spec(case, spec, pmap)
     ident = ckpt.identity(case, pmap, spec, protocol, ranks=reduce.size(comm))
     if previous is not None:
         with together(comm):  # same data on every rank: all raise or none, and rank 0 reports it

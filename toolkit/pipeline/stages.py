@@ -95,6 +95,41 @@ def image_line(pmap, t_all: float) -> None:
 # -- packing --------------------------------------------------------------------------------------
 
 
+def sized_spec(case: Case, spec, pmap=None):
+    """``spec`` with its size field when its sizing is adaptive (:mod:`toolkit.packing.sizing`).
+
+    The field is made from the case's image (``pmap``, or read from the case) and the phases' 2D
+    Young's moduli (0 for pores) under the case's plane. A uniform spec is returned as it is.
+    """
+    from dataclasses import replace
+
+    from toolkit.packing.sizing import size_field
+
+    if spec.sizing != "adaptive" or spec.field is not None:
+        return spec
+    if pmap is None:
+        from toolkit.pipeline.preflight import case_phase_map
+
+        pmap = case_phase_map(case)  # collective: rank 0 reads the image and broadcasts it
+    k, mu = case.moduli_2d()
+    young = {
+        p.name: (0.0 if p.void else 4 * a * b / (a + b)) for p, a, b in zip(case.phases, k, mu, strict=True)
+    }
+    moduli = [young[name] for name in pmap.names]
+    field = size_field(
+        pmap.labels,
+        moduli,
+        spec.n,
+        fraction=spec.fraction,
+        size_ratio=spec.size_ratio,
+        grading=spec.grading,
+        size_range=spec.size_range,
+        contrast=spec.contrast,
+        block=generate.BLOCK,
+    )
+    return replace(spec, field=field)
+
+
 def packing_cache_path(spec, folder: Path) -> Path:
     """Cached bonded (untagged) packing for ``spec``: same parameters, same file.
 
@@ -107,6 +142,11 @@ def packing_cache_path(spec, folder: Path) -> Path:
 
     key = dict(vars(spec))
     key["size"] = list(spec.size)
+    if spec.sizing == "uniform":  # the keys of before adaptive sizing: cached uniform packings stay valid
+        for name in ("sizing", "grading", "size_range", "contrast", "field"):
+            key.pop(name)
+    else:
+        key["field"] = spec.field.digest if spec.field is not None else None
     key["toolkit"] = __version__
     key["protocol"] = generate.PROTOCOL  # another protocol makes another packing of the seed
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
@@ -214,7 +254,7 @@ def calibration_packing(
 
     solid = tuple(p.name for p in case.phases if not p.void)
     if packing is None:
-        spec = case.packing_spec(particles=particles)
+        spec = sized_spec(case, case.packing_spec(particles=particles))
         path = packing_cache_path(spec, cache or cache_dir())
         bonded = read_cached_packing(path, comm)
         if bonded is None:
