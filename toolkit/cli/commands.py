@@ -61,6 +61,11 @@ def _destination(
     return root_only(check, comm)
 
 
+def _with_sizing(case, sizing):
+    """The case with ``--sizing`` (when given) as its ``[packing] sizing``."""
+    return case if sizing is None else case.with_packing(sizing=sizing)
+
+
 def cmd_doctor(args) -> int:
     from toolkit.lammps import engine
 
@@ -152,7 +157,7 @@ def cmd_pack(args) -> int:
     from toolkit.lammps.engine import mpi_comm
     from toolkit.mpi.ranks import under_mpi
 
-    case = load_case(args.case)
+    case = _with_sizing(load_case(args.case), args.sizing)
     n = case.packing_spec(particles=args.particles, seed=args.seed).n
     comm = mpi_comm() if under_mpi() else None
     out_dir = Path(args.out) if args.out else case.output_dir
@@ -204,7 +209,7 @@ def cmd_calibrate(args) -> int:
     from toolkit.lammps.engine import mpi_comm
     from toolkit.mpi.ranks import under_mpi
 
-    case = load_case(args.case)
+    case = _with_sizing(load_case(args.case), args.sizing)
     if args.packing is not None and args.particles is not None:
         raise InputError("calibrate: give --packing (calibrate on it) or --particles (make one), not both")
     case.packing_spec(particles=args.particles)  # a bad --particles fails before any output
@@ -247,7 +252,7 @@ def cmd_run(args) -> int:
     from toolkit.pipeline.report import summary_table
     from toolkit.pipeline.run import run_case
 
-    case = load_case(args.case)
+    case = _with_sizing(load_case(args.case), args.sizing)
     comm = mpi_comm()
     resume = args.resume is not None
     if resume:
@@ -417,7 +422,7 @@ def cmd_study(args) -> int:
         counts = study.parse_seed_counts(args.particles)
     tolerances = study.parse_tolerances(args.tolerance) if args.tolerance is not None else None
     seeds = study.parse_seeds(args.seeds)
-    case = load_case(args.case)
+    case = _with_sizing(load_case(args.case), args.sizing)
     out_dir = Path(args.out) if args.out else None
     if out_dir is not None:
         _destination(args, out_dir, study.STUDY_OUTPUTS, inputs=_case_inputs(case))

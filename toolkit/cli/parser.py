@@ -92,6 +92,12 @@ def _add_pack(sub) -> None:
     p.add_argument("case", help="case file (TOML)")
     p.add_argument("--particles", type=int, help="number of disks (default: [packing] particles or 16000)")
     p.add_argument("--seed", type=int, help="seed (default: [packing] seed or 1)")
+    p.add_argument(
+        "--sizing",
+        choices=("uniform", "adaptive"),
+        help="packing sizing: uniform disks, or small disks at the image's stiffness boundaries "
+        "(default: [packing] sizing or uniform)",
+    )
     p.add_argument("--out", help="output folder (default: the case's output folder)")
     p.add_argument("--overwrite", action="store_true", help="replace a previous packing in the folder")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -111,6 +117,12 @@ def _add_calibrate(sub) -> None:
         help="without --packing: disks of the case's packing made to calibrate on (default: the case's)",
     )
     p.add_argument("--plane", choices=("strain", "stress"), help="plane interpretation (default: the case's)")
+    p.add_argument(
+        "--sizing",
+        choices=("uniform", "adaptive"),
+        help="packing sizing: uniform disks, or small disks at the image's stiffness boundaries "
+        "(default: [packing] sizing or uniform)",
+    )
     p.add_argument("--out", help="folder for coefficients.toml (default: the case's output folder)")
     p.add_argument("--overwrite", action="store_true", help="replace a previous coefficients.toml")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -136,6 +148,12 @@ def _add_run(sub) -> None:
         help="number of disks (default: [packing] particles or 16000; resume: the run's)",
     )
     p.add_argument("--seed", type=int, help="packing seed (default: [packing] seed or 1; resume: the run's)")
+    p.add_argument(
+        "--sizing",
+        choices=("uniform", "adaptive"),
+        help="packing sizing: uniform disks, or small disks at the image's stiffness boundaries "
+        "(default: [packing] sizing or uniform)",
+    )
     p.add_argument(
         "--solver",
         choices=("static", "dynamics"),
@@ -191,6 +209,12 @@ def _add_study(sub) -> None:
     )
     p.add_argument(
         "--tolerance", help="comma-separated loading stress tolerances (default: the protocol's, 3e-4)"
+    )
+    p.add_argument(
+        "--sizing",
+        choices=("uniform", "adaptive"),
+        help="packing sizing: uniform disks, or small disks at the image's stiffness boundaries "
+        "(default: [packing] sizing or uniform)",
     )
     p.add_argument("--seeds", default="1", help="seeds per setting: the case seed + 0..n-1 (default 1)")
     p.add_argument("--out", help="study folder (default: a new study-NNN folder in the case's output folder)")

@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from toolkit import elastic
@@ -231,6 +231,15 @@ class Case:
                 ParameterError("sizing", spec.sizing, "needs an [image]: the size field is made from it"),
             )
         return spec
+
+    def with_packing(self, **overrides) -> Case:
+        """This case with ``[packing]`` keys replaced (e.g. ``sizing`` from the CLI), checked.
+
+        The case text is unchanged: run identities record the packing spec's overridden values.
+        """
+        case = replace(self, packing={**self.packing, **overrides})
+        case.packing_spec()
+        return case
 
     def parameter_error(self, table: str, exc: ParameterError) -> CaseError:
         """``exc`` (a value of ``[table]``) as a CaseError naming the file, table and key.

@@ -155,6 +155,7 @@ def identity(case, phase_map, spec, protocol, *, ranks: int = 1) -> dict:
         "image_sha1": image_digest(phase_map),
         "particles": int(spec.n),
         "seed": int(spec.seed),
+        "sizing": str(spec.sizing),
         "protocol": {k: v for k, v in sorted(asdict(protocol).items())},
         "toolkit_version": __version__,
         "ranks": int(ranks),
@@ -170,8 +171,8 @@ def verify(previous: dict, current: dict, where: str | Path) -> None:
     hint = "start a new run without --resume"
     if previous.get("case_sha1") != current["case_sha1"]:
         raise InputError(f"{where}: checkpoint is of another case (the case text differs); {hint}")
-    for key in ("particles", "seed"):
-        if previous.get(key) != current[key]:
+    for key in ("particles", "seed", "sizing"):
+        if previous.get(key, "uniform" if key == "sizing" else None) != current[key]:
             raise InputError(
                 f"{where}: checkpoint has {key}={previous.get(key)}, this run {key}={current[key]}; {hint}"
             )

@@ -235,7 +235,7 @@ class StudyResult:
     seconds : float
         Wall time of the whole study (s).
     meta : dict
-        ``"versions"``, ``"ranks"``.
+        ``"versions"``, ``"ranks"``, ``"sizing"`` (the packings' ``[packing] sizing``, with ``--sizing``).
     extrapolation : dict or None
         :func:`toolkit.pipeline.extrapolate.study_extrapolation` of the settings.
     """
@@ -396,7 +396,11 @@ def run_study(
         "finest": {key: finest[key] for key in ("particles", "tol", "seeds", "C", "k", "mu")},
     }
     grid = {"particles": particles, "tolerances": tolerances, "seeds": seed_list}
-    meta = {"versions": _versions(__version__), "ranks": reduce.size(comm)}
+    meta = {
+        "versions": _versions(__version__),
+        "ranks": reduce.size(comm),
+        "sizing": case.packing_spec().sizing,
+    }
     ex = extrapolate.study_extrapolation(
         settings, runs, C_fft=ff["C"] if ff is not None else None, ranks=meta["ranks"]
     )

@@ -152,3 +152,31 @@ def test_adaptive_without_field_is_an_error():
 def test_bad_sizing_parameters(kwargs, message):
     with pytest.raises(ParameterError, match=message):
         PackingSpec(n=200, size=SIZE, **kwargs).validate()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured: graded packings are 3-4 % stiffer per Kr than uniform ones (k/Kr 0.505 +- 0.002 "
+    "against 0.485 +- 0.004 over 6 seeds here; 16k on the oil-shale field: +3.6 %), 5-10x their seed "
+    "scatter; the bonds' Kr does not yet depend on the size ratio of the two disks (issue 19 note)",
+)
+def test_graded_single_phase_response_within_seed_scatter_of_uniform():
+    """The issue's requirement: the dimensionless response (isotropic k / Kr, mu / Kr of the largest
+    cluster at ks = 0.3, kb = 1/3) of graded packings equals that of uniform ones of the same N
+    within 3 standard errors of the difference of the seed means (4 seeds each)."""
+    from toolkit.calibration import response
+    from toolkit.elastic import isotropic_projection
+    from toolkit.tagging import largest_cluster
+
+    def measure(spec):
+        p = make_packing(spec)
+        c = p.subset(largest_cluster(p))
+        pt = response.measure_point(c, 0.3, 1.0, 1.0 / 3.0)
+        k, mu = isotropic_projection(pt.C)
+        return k / pt.kr, mu / pt.kr
+
+    seeds = (1, 2, 3, 4)
+    graded = np.array([measure(_spec(s)) for s in seeds])
+    uniform = np.array([measure(replace(_spec(s), sizing="uniform", field=None)) for s in seeds])
+    se = np.sqrt(graded.var(0, ddof=1) / len(seeds) + uniform.var(0, ddof=1) / len(seeds))
+    assert np.all(np.abs(graded.mean(0) - uniform.mean(0)) <= 3 * se)

@@ -1,0 +1,37 @@
+"""The whole run with an adaptive packing (``--sizing adaptive``): recorded, bounded, resumable identity."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from conftest import EXAMPLES
+
+pytestmark = pytest.mark.lammps
+
+
+def test_run_with_adaptive_sizing_records_it_and_stays_in_bounds(cli, tmp_path):
+    """two_phase (quartz with 22 % pores) at 2000 disks: results.json says the sizing and its
+    field's measured range and slope; the DEM tensor is symmetric (1e-5: the loading tolerance is
+    3e-4 relative) and its isotropic moduli lie inside the Hashin-Shtrikman bounds of the realized
+    phases (pores give a lower bound of 0)."""
+    for name in ("case.toml", "sample.png"):
+        shutil.copy(EXAMPLES / "two_phase" / name, tmp_path / name)
+    out = tmp_path / "run"
+    code, stdout, err = cli(
+        "run", tmp_path / "case.toml", "--sizing", "adaptive", "--particles", "2000", "--out", out, "--json"
+    )
+    assert code == 0, err
+    r = json.loads(stdout)
+    s = r["sizing"]
+    assert s["mode"] == "adaptive" and s["range"] == pytest.approx(s["size_range"], rel=1e-9)
+    assert s["grading_measured"] <= s["grading"] * (1 + 1e-12)
+    C = np.array(r["dem"]["C"])
+    assert np.abs(C - C.T).max() <= 1e-5 * np.abs(C).max()
+    lo, hi = r["bounds"]["hs_lower"], r["bounds"]["hs_upper"]
+    for m in ("k", "mu"):
+        assert lo[m] <= r["dem"][m] <= hi[m]
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["sizing"] == s
