@@ -171,11 +171,11 @@ def verify(previous: dict, current: dict, where: str | Path) -> None:
     hint = "start a new run without --resume"
     if previous.get("case_sha1") != current["case_sha1"]:
         raise InputError(f"{where}: checkpoint is of another case (the case text differs); {hint}")
-    for key in ("particles", "seed", "sizing"):
-        if previous.get(key, "uniform" if key == "sizing" else None) != current[key]:
-            raise InputError(
-                f"{where}: checkpoint has {key}={previous.get(key)}, this run {key}={current[key]}; {hint}"
-            )
+    # an identity written before sizing existed is of a uniform packing
+    for key, default in (("particles", None), ("seed", None), ("sizing", "uniform")):
+        was, now = previous.get(key, default), current.get(key, default)
+        if was != now:
+            raise InputError(f"{where}: checkpoint has {key}={was}, this run {key}={now}; {hint}")
     if previous.get("image_sha1") != current["image_sha1"]:
         raise InputError(f"{where}: the case's phase image differs from the checkpoint's; {hint}")
     # a checkpoint written before the static solver existed relaxed by dynamics

@@ -75,7 +75,7 @@ class RunResult:
             "n_bonds": int(self.packing.n_bonds),
             "coordination": float(self.packing.coordination),
             # the packing's sizing: {"mode": "uniform"}, or the adaptive field's parameters and measured range
-            "sizing": dict(self.packing.meta.get("sizing", {"mode": "uniform"})),
+            "sizing": dict((getattr(self.packing, "meta", None) or {}).get("sizing", {"mode": "uniform"})),
             "fractions": {
                 "image": dict(self.tag_report.image_fractions),
                 "particles": dict(self.tag_report.particle_fractions),

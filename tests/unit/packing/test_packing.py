@@ -160,7 +160,7 @@ def test_insertion_stream_in_chunks_equals_the_one_shot_draws(n, chunk):
 def test_serial_packing_identical_to_the_whole_array_insertion(pack2k, monkeypatch):
     from toolkit.packing import generate
 
-    def whole_array_insertion(eng, seed, n, radii, cell):
+    def whole_array_insertion(eng, seed, n, radii, cell, field=None):  # uniform sizing: field None
         # the insertion before the chunked stream (commit 7524a03): every rank draws all n disks,
         # radii then centres, and passes them all to one create_atoms, which keeps its own
         rng = np.random.default_rng(seed)
@@ -467,7 +467,7 @@ def state(eng):
     ] + [eng.lmp.extract_global("nlocal")]
 
 
-def whole(eng, seed, n, radii, cell):  # the previous insertion: all n disks on every rank
+def whole(eng, seed, n, radii, cell, field=None):  # the previous insertion: all n disks on every rank
     rng = np.random.default_rng(seed)
     radius = rng.uniform(*radii, n)
     u = rng.uniform(0.0, 1.0, (n, 2))
@@ -495,7 +495,7 @@ pos = np.array([(x, y) for x in edges[0] + [17.0] for y in edges[1] + [5.0]])
 m = len(pos)
 
 
-def stream(seed, n, radii, cell=None, *, chunk=None):
+def stream(seed, n, radii, cell=None, *, chunk=None, field=None):
     yield 0, np.linspace(0.8, 1.2, m), pos
 
 
