@@ -95,6 +95,7 @@ def test_files_exist_and_hold_the_whole_grid(study, data):
         assert png.format == "PNG" and png.width >= 400
     assert data["grid"] == {"particles": list(PARTICLES), "tolerances": [3e-4], "seeds": [5, 6]}
     assert data["case_text"] == case.read_text() and data["versions"]["lammps"].startswith("2025.7.22")
+    assert data["sizing"] == "uniform"  # the case's [packing] sizing (default)
     assert [(s["particles"], s["seeds"]) for s in data["settings"]] == [(n, [5, 6]) for n in PARTICLES]
     assert [(r["particles"], r["seed"]) for r in data["runs"]] == [(n, s) for n in PARTICLES for s in (5, 6)]
     for r in data["runs"]:
@@ -344,3 +345,21 @@ def test_without_matplotlib_the_png_is_skipped_with_one_warning(study, tmp_path,
         "rve-toolkit: warning: matplotlib not installed: study.png skipped (pip install 'rve-toolkit[plot]')"
     ]
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["study.csv", "study.json", "study_runs.csv"]
+
+
+@pytest.mark.lammps
+def test_sizing_option_makes_every_run_adaptive_and_is_recorded(tmp_path, monkeypatch):
+    """``--sizing adaptive``: study.json says so, and each run's packing was adaptive (the cache
+    holds one adaptive packing per run: its meta names the mode)."""
+    from toolkit.packing.store import load_packing
+
+    case = _write_case(tmp_path)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("RVE_TOOLKIT_CACHE", str(cache))
+    code, stdout, stderr = _main(
+        "study", case, "--particles", "300", "--sizing", "adaptive", "--out", tmp_path / "out", "--json"
+    )
+    assert code == 0, stderr
+    assert json.loads(stdout)["sizing"] == "adaptive"
+    stored = sorted(cache.glob("packing-*.h5"))
+    assert stored and all(load_packing(p).meta["sizing"]["mode"] == "adaptive" for p in stored)
