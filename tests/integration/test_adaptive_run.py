@@ -35,3 +35,4 @@ def test_run_with_adaptive_sizing_records_it_and_stays_in_bounds(cli, tmp_path):
         assert lo[m] <= r["dem"][m] <= hi[m]
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk["sizing"] == s
+    assert "Packing sizing: adaptive" in (out / "report.md").read_text()

@@ -54,6 +54,22 @@ def summary_table(d: dict) -> str:
     return "\n".join(lines)
 
 
+def _sizing_line(s: dict) -> str:
+    """The packing's sizing: uniform, or the adaptive field's parameters and what it measured."""
+    if s.get("mode") != "adaptive":
+        return "Packing sizing: uniform."
+    return (
+        f"Packing sizing: adaptive (toolkit.packing.sizing): local radius from {_g_px(s.get('h_min'))} px at "
+        f"stiffness boundaries (contrast >= {s.get('contrast')}) to {_g_px(s.get('h_max'))} px, range "
+        f"{s.get('range', float('nan')):.2f} (at most {s.get('size_range')}), "
+        f"|grad h| {s.get('grading_measured', float('nan')):.3f} (at most {s.get('grading')})."
+    )
+
+
+def _g_px(v) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
+
+
 def render_report(d: dict) -> str:
     """The Markdown report of one run."""
     dem = d["dem"]
@@ -63,6 +79,8 @@ def render_report(d: dict) -> str:
         f"Plane {d['plane']}; {d['n_particles']} disks, {d['n_bonds']} bonds "
         f"({d['coordination']:.2f} per disk). Moduli in GPa, 2D per unit thickness; "
         "Voigt (xx, yy, xy) with engineering shear.",
+        "",
+        _sizing_line(d.get("sizing") or {"mode": "uniform"}),
         "",
         "## Effective stiffness side by side",
         "",
