@@ -36,3 +36,35 @@ def test_run_with_adaptive_sizing_records_it_and_stays_in_bounds(cli, tmp_path):
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk["sizing"] == s
     assert "Packing sizing: adaptive" in (out / "report.md").read_text()
+
+
+def test_adaptive_pack_on_two_ranks_is_deterministic_and_follows_its_field(cli_subprocess, tmp_path):
+    """``pack --sizing adaptive`` under ``mpirun -np 2``, twice: every rank builds the same field
+    from the broadcast image (the packing records one digest), the packing is the same bit for bit
+    (same seed, same rank count), and its disks are smallest where the field is."""
+    from toolkit.packing.store import load_packing
+
+    for name in ("case.toml", "sample.png"):
+        shutil.copy(EXAMPLES / "two_phase" / name, tmp_path / name)
+    runs = []
+    for k in (1, 2):
+        out = tmp_path / f"pack{k}"
+        p = cli_subprocess(
+            "pack",
+            tmp_path / "case.toml",
+            "--sizing",
+            "adaptive",
+            "--particles",
+            "3000",
+            "--out",
+            out,
+            ranks=2,
+        )
+        assert p.returncode == 0, p.stderr
+        runs.append(load_packing(out / "packing.h5"))
+    a, b = runs
+    assert a.meta["sizing"]["mode"] == "adaptive" and a.meta["mpi_ranks"] == 2
+    assert a.meta["sizing"]["digest"] == b.meta["sizing"]["digest"]
+    for name in ("x", "y", "radius", "bonds"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert np.percentile(a.radius, 95) / np.percentile(a.radius, 5) > 2.0  # size ratio 1.66 alone: < 1.6
