@@ -158,7 +158,9 @@ def test_bad_sizing_parameters(kwargs, message):
     strict=True,
     reason="measured: graded packings are 3-4 % stiffer per Kr than uniform ones (k/Kr 0.505 +- 0.002 "
     "against 0.485 +- 0.004 over 6 seeds here; 16k on the oil-shale field: +3.6 %), 5-10x their seed "
-    "scatter; the bonds' Kr does not yet depend on the size ratio of the two disks (issue 19 note)",
+    "scatter; the cause is more bond length per area, and per-bond stiffness by the Voronoi facet "
+    "(Kr ~ l_f / L) removes it in static solves (benchmarks/bond_rules.py), but LAMMPS bond types "
+    "carry no per-bond factor yet (issue 19 note)",
 )
 def test_graded_single_phase_response_within_seed_scatter_of_uniform():
     """The issue's requirement: the dimensionless response (isotropic k / Kr, mu / Kr of the largest
