@@ -39,7 +39,7 @@ from toolkit.dem import operator as op
 from toolkit.elastic import isotropic_projection
 from toolkit.inputs.packing_spec import PackingSpec
 from toolkit.packing.generate import make_packing
-from toolkit.packing.sizing import size_field
+from toolkit.packing.sizing import spec_field
 from toolkit.tagging import largest_cluster
 
 RULES = ("current", "facet")
@@ -99,7 +99,7 @@ def rule(name: str, factor_of):
 def _laminate_field(spec: PackingSpec):
     rows = np.arange(64) % 32
     labels = np.repeat((rows >= 8).astype(np.int32)[:, None], 64, axis=1)
-    return size_field(labels, [5e9, 100e9], spec.n, fraction=spec.fraction, size_ratio=spec.size_ratio)
+    return spec_field(spec, labels, [5e9, 100e9])
 
 
 def _ids_into(whole):

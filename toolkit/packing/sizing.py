@@ -42,9 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from toolkit.inputs.packing_spec import SIZINGS
-
-__all__ = ["SizeField", "size_field", "boundary_distance", "stiffness_boundaries", "SIZINGS"]
+__all__ = ["SizeField", "size_field", "spec_field", "boundary_distance", "stiffness_boundaries"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,11 +111,6 @@ class SizeField:
         pix = self._order[k]
         iy, ix = np.divmod(pix, nx)
         return (ix + frac) / nx, (iy + np.asarray(v, np.float64)) / ny, self._up[iy, ix]
-
-    def mean_scale_sq(self) -> float:
-        """Number-mean of ``scale^2`` over disks drawn by :meth:`draw` (area per disk / the mean's)."""
-        w = self._weight
-        return float(np.sum(w * self._up.ravel()[self._order] ** 2) / np.sum(w))
 
     def grading(self) -> float:
         """Largest change of the local radius between 4-neighbour pixels, in radii per pixel.
@@ -260,3 +253,18 @@ def size_field(
         "tile": int(tile),
     }
     return SizeField(h / h_mean, params)
+
+
+def spec_field(spec, labels: np.ndarray, moduli, *, block: int = 1024) -> SizeField:
+    """:func:`size_field` with the n and sizing parameters of a packing spec."""
+    return size_field(
+        labels,
+        moduli,
+        spec.n,
+        fraction=spec.fraction,
+        size_ratio=spec.size_ratio,
+        grading=spec.grading,
+        size_range=spec.size_range,
+        contrast=spec.contrast,
+        block=block,
+    )

@@ -101,9 +101,8 @@ def sized_spec(case: Case, spec, pmap=None):
     The field is made from the case's image (``pmap``, or read from the case) and the phases' 2D
     Young's moduli (0 for pores) under the case's plane. A uniform spec is returned as it is.
     """
-    from dataclasses import replace
-
-    from toolkit.packing.sizing import size_field
+    from toolkit.elastic import E_nu_2d
+    from toolkit.packing.sizing import spec_field
 
     if spec.sizing != "adaptive" or spec.field is not None:
         return spec
@@ -111,22 +110,8 @@ def sized_spec(case: Case, spec, pmap=None):
         from toolkit.pipeline.preflight import case_phase_map
 
         pmap = case_phase_map(case)  # collective: rank 0 reads the image and broadcasts it
-    k, mu = case.moduli_2d()
-    young = {
-        p.name: (0.0 if p.void else 4 * a * b / (a + b)) for p, a, b in zip(case.phases, k, mu, strict=True)
-    }
-    moduli = [young[name] for name in pmap.names]
-    field = size_field(
-        pmap.labels,
-        moduli,
-        spec.n,
-        fraction=spec.fraction,
-        size_ratio=spec.size_ratio,
-        grading=spec.grading,
-        size_range=spec.size_range,
-        contrast=spec.contrast,
-        block=generate.BLOCK,
-    )
+    young = dict(zip(case.phase_names, E_nu_2d(*case.moduli_2d())[0], strict=True))  # pores: 0
+    field = spec_field(spec, pmap.labels, [float(young[name]) for name in pmap.names], block=generate.BLOCK)
     return replace(spec, field=field)
 
 

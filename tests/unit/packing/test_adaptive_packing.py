@@ -15,7 +15,7 @@ from toolkit.errors import ParameterError
 from toolkit.image.phase_map import PhaseMap, phase_at
 from toolkit.inputs.packing_spec import PackingSpec
 from toolkit.packing.generate import make_packing
-from toolkit.packing.sizing import size_field
+from toolkit.packing.sizing import spec_field
 from toolkit.tagging import tag_packing
 
 pytestmark = pytest.mark.lammps
@@ -34,16 +34,7 @@ def _pmap() -> PhaseMap:
 def _spec(seed: int = 3, **kw) -> PackingSpec:
     base = PackingSpec(n=N, size=SIZE, seed=seed, sizing="adaptive", grading=0.3, size_range=3.0)
     base = replace(base, **kw)
-    f = size_field(
-        _pmap().labels,
-        [5e9, 100e9],
-        base.n,
-        fraction=base.fraction,
-        size_ratio=base.size_ratio,
-        grading=base.grading,
-        size_range=base.size_range,
-        contrast=base.contrast,
-    )
+    f = spec_field(base, _pmap().labels, [5e9, 100e9])
     return replace(base, field=f)
 
 
