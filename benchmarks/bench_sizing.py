@@ -27,7 +27,6 @@ import argparse
 import json
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -107,11 +106,11 @@ def case_path(name: str, folder: Path) -> Path:
 def one(case, sizing: str, n: int, seed: int, extra: dict, comm) -> dict:
     from toolkit.pipeline.run import run_case
 
-    packing = dict(case.packing, sizing=sizing, **(extra if sizing == "adaptive" else {}))
+    case = case.with_packing(sizing=sizing, **(extra if sizing == "adaptive" else {}))
     with tempfile.TemporaryDirectory(prefix="bench_sizing_") as cache:
         cache = comm.bcast(cache if comm.rank == 0 else None)
         t0 = time.perf_counter()
-        r = run_case(replace(case, packing=packing), particles=n, seed=seed, cache=Path(cache), comm=comm)
+        r = run_case(case, particles=n, seed=seed, cache=Path(cache), comm=comm)
         wall = time.perf_counter() - t0
         comm.Barrier()
     d = r.to_dict()
