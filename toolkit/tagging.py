@@ -3,8 +3,11 @@
 :func:`tag_packing` gives each disk the phase of the pixel under its centre (the images module's
 eq. (1) lookup), deletes void disks with their bonds, with the bond rule ``"void_cut"`` also cuts
 the bonds whose path crosses a void pixel (``"centroid"``, the default, is the method's pure
-centroid rule, which keeps them), and removes disks not connected to the largest (spanning)
-cluster, so that every later relaxation is well posed.
+centroid rule, which keeps them), and removes the clusters that do not span the periodic sample
+(islands, floating: :mod:`toolkit.packing.spanning`). It keeps every spanning one: a network that
+void layers cut into slabs keeps all its slabs, which carry the stretch along them and nothing
+across (the report's :class:`~toolkit.span.Span` says so in one line); with no spanning cluster
+the largest one is kept.
 
 Why the bond path: a bond stands for the material between two disk centres. Under the centroid
 rule only disks whose centre falls in a void are removed, so bonds bridge cracks and pore seams
@@ -26,6 +29,8 @@ from toolkit.errors import InputError
 from toolkit.inputs.case import BOND_RULES as _CASE_BOND_RULES
 from toolkit.mpi import blocks, reduce
 from toolkit.packing.model import Packing
+from toolkit.packing.spanning import spanning_clusters
+from toolkit.span import Span
 
 __all__ = ["tag_packing", "TagReport", "network_stats", "largest_cluster", "BOND_RULES", "void_bonds"]
 
@@ -178,6 +183,7 @@ class TagReport:
     n_before: int
     bonds_cut: int = 0  # bonds between solid disks cut because their path crosses a void pixel
     bond_rule: str = "centroid"
+    span: Span | None = None  # what the kept network spans (toolkit.span): its reason line, if any
 
 
 def void_bonds(packing: Packing, phase_map, void_idx, comm=None) -> np.ndarray:
@@ -295,7 +301,7 @@ def tag_packing(
     remap = np.full(len(names), -1, np.int32)
     remap[[names.index(n) for n in solid_names]] = np.arange(len(solid_names), dtype=np.int32)
     tagged = replace(tagged, phase=remap[tagged.phase], phase_names=solid_names)
-    keep = largest_cluster(tagged, comm)
+    keep, span = spanning_clusters(tagged, comm)
     removed = int((~keep).sum())
     if not whole:
         removed = int(reduce.total(removed, comm))
@@ -308,6 +314,7 @@ def tag_packing(
         n_before=packing.n,
         bonds_cut=n_cut,
         bond_rule=bond_rule,
+        span=span,
     )
     meta = dict(tagged.meta)
     meta["tagging"] = {
@@ -315,6 +322,7 @@ def tag_packing(
         "removed_disconnected": removed,
         "bonds_cut": n_cut,
         "bond_rule": bond_rule,
+        "span": span.to_dict(),
         "particle_fractions": particle_fractions,
         "image_fractions": report.image_fractions,
     }

@@ -178,13 +178,20 @@ def test_whole_packing_statistics():
     assert keep[0] and keep.sum() == 60 and not keep[1:141].any()
 
 
-def test_whole_tagging_keeps_the_wide_strip():
+def test_whole_tagging_keeps_every_spanning_strip():
+    """Pore columns 0-1 and 5 of 12 cut the lattice into a 3- and a 6-column strip, both spanning y:
+    both carry load along y, so both are kept (the islands go), and the span says nothing spans x."""
     p = lattice_with_islands()
     tagged, report = tag_packing(p, stripes(p), void=["pore"])
     assert tagged.phase_names == ("a", "b")
-    assert tagged.x.min() >= 6 / 12 * p.lengths[0]
+    column = np.floor(tagged.x / p.lengths[0] * 12).astype(int)
+    assert set(np.unique(column)) == {2, 3, 4, 6, 7, 8, 9, 10, 11}
     assert report.n_before == p.n and tagged.n == p.n - report.removed_void - report.removed_disconnected
-    assert network_stats(tagged)["disconnected"] == 0.0
+    assert 0 < report.removed_disconnected <= 14  # islands (1 + 1 + 2 + 3 + 7 disks) not in a pore
+    assert report.span.rank == 1 and report.span.direction == (0, 1)
+    assert report.span.reason().startswith("the bonded network does not span the sample in x: C11 = C33")
+    assert tagged.meta["tagging"]["span"]["spans_y"] and not tagged.meta["tagging"]["span"]["spans_x"]
+    assert network_stats(tagged)["disconnected"] > 0  # two clusters: the smaller strip is outside the largest
 
 
 def test_a_distributed_packing_needs_its_communicator():

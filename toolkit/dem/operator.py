@@ -298,13 +298,19 @@ def stress(op: StaticOperator, w: np.ndarray, strain) -> np.ndarray:
 
 
 def factorise(op: StaticOperator, *, pin: int = 0):
-    """One sparse factorisation of K with the two rigid translations removed: (factor, kept DOFs).
+    """One sparse factorisation of K with the rigid translations removed: (factor, kept DOFs).
 
     The translations are removed by fixing ux, uy of disk ``pin`` (and its rotation when no bond has
     a shear stiffness: the rotations are then held by bending alone, which a uniform spin of every
     disk does not load, a third null mode); the reduced matrix is then
     positive definite on a connected packing with Kb > 0. ``factor.solve(f[keep])`` gives w[keep];
     :class:`~toolkit.dem.factor.SingularOperator` when it is not (a floppy network).
+
+    A network of several clusters (slabs that void layers cut apart, each spanning the sample
+    along the layers: :mod:`toolkit.packing.spanning`) has two translations per cluster; each
+    cluster's first disk is pinned too (``pin`` in its own). The load on each cluster sums to zero
+    (its bonds' forces are internal), so the solve is exact and the pins carry no force: a slab
+    that cannot resist a strain takes it as a rigid motion, and its stress is zero.
 
     Raises
     ------
@@ -316,10 +322,18 @@ def factorise(op: StaticOperator, *, pin: int = 0):
             "static operator: a direct factorisation needs the whole packing; a distributed block "
             "is solved by toolkit.dem.solver.StaticSolver (PCG)"
         )
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = op.size // 3
+    graph = coo_matrix((np.ones(len(op.i)), (op.i, op.j)), shape=(n, n))
+    labels = connected_components(graph, directed=False)[1]
+    pins = np.unique(labels, return_index=True)[1]
+    pins[labels[pin]] = pin
     keep = np.ones(op.size, bool)
-    keep[[3 * pin, 3 * pin + 1]] = False
-    if not np.any(op.k[:, 1] > 0):  # no shear stiffness: a uniform spin of every disk costs nothing
-        keep[3 * pin + 2] = False
+    keep[3 * pins], keep[3 * pins + 1] = False, False
+    if not np.any(op.k[:, 1] > 0):  # no shear stiffness: a uniform spin of each cluster costs nothing
+        keep[3 * pins + 2] = False
     # CHOLMOD (toolkit.dem.factor), as the PCG blocks: K is SPD on the kept DOFs. Measured on the
     # 16,000-disk oil-shale packing, quiet machine: factorisation 0.62 s against SuperLU's 0.96 s
     # (symmetric mode, MMD), solve of 3 cases 0.012 s against 0.052 s. SuperLU released the GIL,

@@ -31,11 +31,13 @@ every rank, so it is not used).
 
 When the static solve does not apply (:func:`static_reason`)
 -------------------------------------------------------------
-K must be non-singular but for the two rigid translations: every disk in one bonded cluster
-(rattlers and loose clusters are floppy), and every disk's rotation held by a bond with a shear or
-bending stiffness. Otherwise, or when the solver cannot factorise (a singular network it
-detects) or has no distributed version yet (:class:`~toolkit.dem.operator.DistributedNotImplemented`),
-the load cases are relaxed by damped dynamics and the reason is given once.
+K must be non-singular but for the rigid translations: every disk in a bonded cluster that spans
+the sample (rattlers and islands are floppy; slabs that void layers cut apart each span along the
+layers, and the direct solve pins each: :func:`toolkit.dem.operator.factorise`), and every disk's
+rotation held by a bond with a shear or bending stiffness. Otherwise, or when the solver cannot
+factorise (a singular network it detects) or has no distributed version yet
+(:class:`~toolkit.dem.operator.DistributedNotImplemented`), the load cases are relaxed by damped
+dynamics and the reason is given once.
 """
 
 from __future__ import annotations
@@ -103,15 +105,21 @@ class StaticStates:
 
 
 def static_reason(packing: Packing, coefficients: Coefficients, comm=None) -> str | None:
-    """Why K of ``packing`` is singular beyond the two translations (module notes), or None.
+    """Why K of ``packing`` is singular beyond the rigid translations (module notes), or None.
 
     Collective for a distributed packing (a connected-component search and two reductions).
     """
-    from toolkit.tagging import largest_cluster
+    from toolkit.packing.spanning import spanning_clusters
 
-    outside = int(reduce.total(float(np.count_nonzero(~largest_cluster(packing, comm))), comm))
-    if outside:
-        return f"{outside} disks are outside the largest bonded cluster (floppy in the linear operator)"
+    keep, span = spanning_clusters(packing, comm)
+    outside = int(reduce.total(float(np.count_nonzero(~keep)), comm))
+    if outside or span.rank == 0:
+        return f"{outside} disks are outside the clusters that span the sample (floppy in the operator)"
+    if packing.part is not None and span.rank == 1:
+        return (
+            "the network is slabs that span the sample in one direction only; the distributed static "
+            "solver (PCG) needs them joined"
+        )
     ends = BondEnds(packing, comm)
     _, _, names = packing_types(packing, ends.comm)
     k = bond_k(packing, coefficients.for_packing(names), ends=ends)

@@ -167,14 +167,14 @@ def test_contacts_and_floppy_networks_are_relaxed_by_dynamics(caplog):
 def test_disks_outside_the_bonded_cluster_are_relaxed_by_dynamics():
     from toolkit.inputs.packing_spec import PackingSpec
     from toolkit.packing.generate import make_packing
-    from toolkit.tagging import largest_cluster
+    from toolkit.packing.spanning import spanning_clusters
 
     p = make_packing(PackingSpec(n=600, size=(0.004, 0.004), seed=13))
-    outside = int(np.count_nonzero(~largest_cluster(p)))
+    outside = int(np.count_nonzero(~spanning_clusters(p)[0]))
     assert outside > 0  # this seed has rattlers
     t = effective_tensor(p, Coefficients.single(KR, 0.3 * KR, 0.1 * KR * p.mean_radius**2), cases=("eyy",))
     assert t.solver == "dynamics"
-    assert t.meta["solver_reason"].startswith(f"{outside} disks are outside the largest bonded cluster")
+    assert t.meta["solver_reason"].startswith(f"{outside} disks are outside the clusters that span")
 
 
 # -- the run folder of a static run ------------------------------------------------------------------
