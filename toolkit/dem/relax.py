@@ -316,6 +316,7 @@ def _coarse_relax(engine, grid, dyn: Dynamics, protocol: LoadProtocol) -> dict:
 
     step0 = int(round(engine.variable("step0")))
     end = step0 + protocol.step_limit
+    floor = engine.variable("s_floor")
     history: list[np.ndarray] = []
     changes: list[float] = []
     state = {"corrections": 0, "alpha": float("nan"), "handover": "step limit"}
@@ -333,7 +334,8 @@ def _coarse_relax(engine, grid, dyn: Dynamics, protocol: LoadProtocol) -> dict:
         history.append(stress())
         if len(history) < 2:
             continue
-        changes.append(_stress_norm(history[-1] - history[-2]) / (_stress_norm(history[-1]) + 1e-300))
+        scale = max(_stress_norm(history[-1]), floor)  # the deck's floor (relax_start.lmp)
+        changes.append(_stress_norm(history[-1] - history[-2]) / (scale + 1e-300))
         if len(changes) >= 5 and changes[-1] > 0.5 * changes[-5]:
             state["handover"] = "stalled"
             break
