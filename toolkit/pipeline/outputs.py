@@ -63,6 +63,17 @@ class RunResult:
     extra: dict = field(default_factory=dict)
     checkpoint: object = None  # toolkit.pipeline.checkpoint.RunState: what results.h5 stores for --resume
 
+    def percolation(self) -> dict:
+        """``{"network": Span dict, "image": Span dict}`` (:meth:`toolkit.span.Span.to_dict`)."""
+        from toolkit.image.span_image import image_span
+
+        span = getattr(self.tag_report, "span", None)
+        voids = [p.name for p in self.case.phases if p.void]
+        return {
+            "network": span.to_dict() if span is not None else None,
+            "image": image_span(self.phase_map, voids).to_dict() if self.phase_map is not None else None,
+        }
+
     def to_dict(self) -> dict:
         """``results.json`` (moduli in Pa; C as 3 lists of 3, Voigt xx yy xy, engineering shear)."""
         dem = self.dem
@@ -79,6 +90,10 @@ class RunResult:
             "coordination": float(self.packing.coordination),
             # the packing's sizing: {"mode": "uniform"}, or the adaptive field's parameters and measured range
             "sizing": dict((getattr(self.packing, "meta", None) or {}).get("sizing", {"mode": "uniform"})),
+            # what the solid spans (toolkit.span): the image's (the FFT's and the mean-field schemes'
+            # solid) and the tagged bonded network's; "reason" is the one line on the stiffness a
+            # direction without a spanning path forces to zero (None when it spans in 2D)
+            "percolation": self.percolation(),
             "fractions": {
                 "image": dict(self.tag_report.image_fractions),
                 "particles": dict(self.tag_report.particle_fractions),

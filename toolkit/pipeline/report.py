@@ -88,6 +88,9 @@ def summary_table(d: dict) -> str:
             "SC shapes vs FFT:       "
             + ", ".join(f"{k} {_pct(v)}" for k, v in d["difference"]["sc_shapes_vs_fullfield"].items())
         )
+    for what, span in (d.get("percolation") or {}).items():
+        if span and span.get("reason"):
+            lines.append(f"{'DEM network' if what == 'network' else 'Image'}: {span['reason']}")
     b = d["bounds"]
     lines.append(
         f"HS bounds (realized phases): k [{_g(b['hs_lower']['k'])}, {_g(b['hs_upper']['k'])}], "

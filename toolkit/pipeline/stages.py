@@ -204,6 +204,8 @@ def tagging(bonded, pmap, case: Case, comm, t_all: float):
         f"disconnected removed; {report.bonds_cut} bonds cut by voids, rule {report.bond_rule}), "
         f"{tagged.coordination:.2f} bonds per disk  {elapsed(t_all)}"
     )
+    if report.span is not None and report.span.reason():
+        progress(f"[tagging]     {report.span.reason()}")
     return tagged, report
 
 
