@@ -2,15 +2,19 @@
 
 :func:`tag_packing` gives each disk the phase of the pixel under its centre (the images module's
 eq. (1) lookup), deletes void disks with their bonds, with the bond rule ``"void_cut"`` also cuts
-the bonds whose path crosses a void pixel (``"centroid"``, the default, is the method's pure
-centroid rule, which keeps them), and removes disks not connected to the largest (spanning)
-cluster, so that every later relaxation is well posed.
+the bonds whose path crosses a void pixel, with ``"separated"`` only those of them whose two disks
+the void separates locally (``"centroid"``, the default, is the method's pure centroid rule, which
+keeps them all), and removes disks not connected to the largest (spanning) cluster, so that every
+later relaxation is well posed.
 
 Why the bond path: a bond stands for the material between two disk centres. Under the centroid
 rule only disks whose centre falls in a void are removed, so bonds bridge cracks and pore seams
 thinner than a disk and the network carries load where the image has none (issue 22: 12 thin
 cracks in a 30 GPa matrix left the DEM 27.8 % from the FFT tensor, against 0.8 % without them).
 The path is sampled at a quarter of the smaller pixel side (:func:`toolkit.image.phase_map.segments_hit`).
+A bond that clips the edge of a round pore, its two disks joined by solid round the clip, is cut by
+``"void_cut"`` although the pore is already represented by its removed disks; ``"separated"`` keeps
+it (:func:`toolkit.image.phase_map.segments_separated`).
 
 Every function takes a whole packing or one rank's block of a distributed one
 (:mod:`toolkit.mpi.blocks`, with its ``comm``); the results agree exactly, for any number of ranks.
@@ -27,11 +31,21 @@ from toolkit.inputs.case import BOND_RULES as _CASE_BOND_RULES
 from toolkit.mpi import blocks, reduce
 from toolkit.packing.model import Packing
 
-__all__ = ["tag_packing", "TagReport", "network_stats", "largest_cluster", "BOND_RULES", "void_bonds"]
+__all__ = [
+    "tag_packing",
+    "TagReport",
+    "network_stats",
+    "largest_cluster",
+    "BOND_RULES",
+    "BOND_CUTS",
+    "void_bonds",
+    "separated_bonds",
+]
 
 #: How bonds meet the voids (the case's ``[model] bond_rule``): ``"void_cut"`` cuts a bond whose
-#: centre-to-centre segment crosses a void pixel; ``"centroid"`` (the method's rule) keeps every
-#: bond between two solid disks.
+#: centre-to-centre segment crosses a void pixel; ``"separated"`` cuts such a bond only when the
+#: void separates its two disks in the pixels round it; ``"centroid"`` (the method's rule) keeps
+#: every bond between two solid disks.
 BOND_RULES = _CASE_BOND_RULES
 
 
@@ -176,22 +190,14 @@ class TagReport:
     removed_void: int
     removed_disconnected: int
     n_before: int
-    bonds_cut: int = 0  # bonds between solid disks cut because their path crosses a void pixel
+    bonds_cut: int = 0  # bonds between solid disks cut by the bond rule (their path crosses a void)
     bond_rule: str = "centroid"
 
 
-def void_bonds(packing: Packing, phase_map, void_idx, comm=None) -> np.ndarray:
-    """Mask of this rank's bonds whose centre-to-centre segment crosses a pixel of ``void_idx``.
-
-    The segment is the minimum image across the periodic box (a bond across the cell's edge is
-    followed through the other side of the image). Collective for a distributed packing (the far
-    ends on other ranks are fetched).
-    """
-    from toolkit.image.phase_map import segments_hit
-
+def _bond_segments(packing: Packing, comm) -> tuple[np.ndarray, np.ndarray]:
+    """Start (this rank's end, m, from the box corner) and minimum-image vector (m) of each of this
+    rank's bonds, shape (n_bonds, 2) each; collective for a distributed packing (far ends fetched)."""
     b = packing.bonds
-    if len(void_idx) == 0:
-        return np.zeros(len(b), bool)
     xy = np.column_stack([packing.x - packing.box[0], packing.y - packing.box[2]])
     lo = 0 if packing.part is None else packing.part.offset
     near = xy[b[:, 0] - lo] if len(b) else np.zeros((0, 2))
@@ -201,16 +207,56 @@ def void_bonds(packing: Packing, phase_map, void_idx, comm=None) -> np.ndarray:
     lx, ly = packing.lengths
     d[:, 0] -= lx * np.round(d[:, 0] / lx)
     d[:, 1] -= ly * np.round(d[:, 1] / ly)
+    return near, d
+
+
+def void_bonds(packing: Packing, phase_map, void_idx, comm=None) -> np.ndarray:
+    """Mask of this rank's bonds whose centre-to-centre segment crosses a pixel of ``void_idx``
+    (the ``"void_cut"`` rule).
+
+    The segment is the minimum image across the periodic box (a bond across the cell's edge is
+    followed through the other side of the image). Collective for a distributed packing (the far
+    ends on other ranks are fetched).
+    """
+    from toolkit.image.phase_map import segments_hit
+
+    if len(void_idx) == 0:
+        return np.zeros(len(packing.bonds), bool)
+    near, d = _bond_segments(packing, comm)
     return segments_hit(phase_map, near[:, 0], near[:, 1], d[:, 0], d[:, 1], void_idx)
 
 
-def _cut_void_bonds(
-    packing: Packing, tagged: Packing, phase_map, void_idx, solid, comm
+def separated_bonds(packing: Packing, phase_map, void_idx, comm=None) -> np.ndarray:
+    """Mask of this rank's bonds whose two disks the pixels of ``void_idx`` separate locally (the
+    ``"separated"`` rule).
+
+    A bond whose segment (minimum image) crosses a void pixel is cut only if, in the window of
+    pixels round the segment, the solid pixel under one centre is not 4-connected to the one under
+    the other (:func:`toolkit.image.phase_map.segments_separated`): a crack across the bond cuts
+    it, a pore edge it clips with solid round the clip does not (the pore's own disks are already
+    gone). Collective for a distributed packing, as :func:`void_bonds`.
+    """
+    from toolkit.image.phase_map import segments_separated
+
+    if len(void_idx) == 0:
+        return np.zeros(len(packing.bonds), bool)
+    near, d = _bond_segments(packing, comm)
+    return segments_separated(phase_map, near[:, 0], near[:, 1], d[:, 0], d[:, 1], void_idx)
+
+
+#: The mask function of each bond rule that cuts bonds between solid disks (``"centroid"`` cuts
+#: none); each is collective for a distributed packing and gives the same mask on any ranks.
+BOND_CUTS = {"void_cut": void_bonds, "separated": separated_bonds}
+
+
+def _cut_bonds(
+    packing: Packing, tagged: Packing, phase_map, void_idx, solid, comm, rule: str
 ) -> tuple[Packing, int]:
-    """``tagged`` without the bonds whose path crosses a void pixel, and how many of them join two
-    solid disks (the bonds of void disks go with their disks anyway; counted over all ranks)."""
+    """``tagged`` without the bonds that the rule's mask (:data:`BOND_CUTS`) cuts, and how many of
+    them join two solid disks (the bonds of void disks go with their disks anyway; counted over
+    all ranks)."""
     whole = packing.part is None
-    cut = void_bonds(packing, phase_map, void_idx, comm)
+    cut = BOND_CUTS[rule](packing, phase_map, void_idx, comm)
     b = packing.bonds
     lo = 0 if whole else packing.part.offset
     far_solid = solid[b[:, 1]] if whole else blocks.fetch(comm, packing, solid, b[:, 1])
@@ -234,9 +280,11 @@ def tag_packing(
         Bonded packing whose box coincides with the phase map's sample (corners at the origin).
     phase_map : toolkit.image.phase_map.PhaseMap
     void : names of void phases (disks there are deleted with their bonds).
-    bond_rule : {"void_cut", "centroid"}
+    bond_rule : {"centroid", "void_cut", "separated"}
         ``"centroid"`` (default): only the void disks' bonds go. ``"void_cut"``: a bond whose
         segment between the two centres (minimum image) crosses a void pixel is cut too.
+        ``"separated"``: such a bond is cut only if the void separates its two disks in the
+        pixels round the segment (:func:`separated_bonds`).
     comm : mpi4py communicator or None
         Needed when ``packing`` is distributed (:mod:`toolkit.mpi.blocks`; collective then: every
         rank holds the whole phase map, tags its own rows and gets its block of the result).
@@ -287,8 +335,8 @@ def tag_packing(
     if n_void == packing.n:
         raise InputError("tagging: void phases cover every disk; nothing solid is left to load")
     n_cut = 0
-    if bond_rule == "void_cut" and void_idx:
-        tagged, n_cut = _cut_void_bonds(packing, tagged, phase_map, void_idx, solid, comm)
+    if bond_rule in BOND_CUTS and void_idx:
+        tagged, n_cut = _cut_bonds(packing, tagged, phase_map, void_idx, solid, comm, bond_rule)
     tagged = blocks.subset(tagged, solid, comm)
     # void phases hold no disk any more: drop them from the names so that every listed phase is solid
     solid_names = tuple(n for n in names if n not in void)

@@ -7,7 +7,8 @@ the phase names and the physical sample size.
 
 This module holds :class:`PhaseMap`, the legend rules and the mapping of a pixel array to phases
 (:func:`phase_map_from_array`, :func:`read_phase_map`), and the periodic point lookup
-(:func:`pixel_index`, :func:`phase_at`, eq. 1) and its use along segments (:func:`segments_hit`).
+(:func:`pixel_index`, :func:`phase_at`, eq. 1) and its use along segments (:func:`segments_hit`,
+:func:`segments_separated`).
 It is the image package's data model: the readers
 (:mod:`toolkit.image.read`) feed it arrays, the writers (:mod:`toolkit.image.text`,
 :mod:`toolkit.image.preview`) and the later stages (tagging, packing, full field) consume its
@@ -54,6 +55,7 @@ __all__ = [
     "pixel_index",
     "phase_at",
     "segments_hit",
+    "segments_separated",
 ]
 
 LegendValue = int | str
@@ -413,13 +415,18 @@ def read_phase_map(
 # point lookup
 
 
-def _cell(coord: np.ndarray, step: float, n: int) -> np.ndarray:
-    """floor(coord / step) wrapped into [0, n); a coordinate within rounding error of a pixel edge
+def _floor_cell(coord: np.ndarray, step: float) -> np.ndarray:
+    """floor(coord / step), unwrapped (float); a coordinate within rounding error of a pixel edge
     (relative 8 eps) counts as on the edge, so k*step and k*L/n both give k."""
     t = coord / step
     r = np.round(t)
     t = np.where(np.abs(t - r) <= 8 * _EPS * np.abs(t), r, t)
-    k = np.mod(np.floor(t), n)
+    return np.floor(t)
+
+
+def _cell(coord: np.ndarray, step: float, n: int) -> np.ndarray:
+    """:func:`_floor_cell` wrapped into [0, n)."""
+    k = np.mod(_floor_cell(coord, step), n)
     return np.clip(k, 0, n - 1).astype(np.intp)
 
 
@@ -507,3 +514,100 @@ def segments_hit(phase_map: PhaseMap, x0, y0, dx, dy, phases, *, step: float | N
         hit[start:stop] = np.bincount(seg[inside], minlength=stop - start) > 0
         start = stop
     return hit
+
+
+#: Pixels added on each side of a segment's window in :func:`segments_separated`. 1 is the least
+#: that lets the solid go round a void pixel the segment clips: at 0 a bond along a pixel row
+#: through one void pixel has no other row to go round by, so every clip would cut, as under
+#: ``"void_cut"``. A wider window joins the two ends round ever more of the void (round the tip of
+#: a crack the segment crosses near its end), so the test is kept as local as a clip allows.
+#: Measured 1 against 2 on the thin cracks and the bundled examples: docs/accuracy.md, "Thin cracks".
+SEPARATION_MARGIN = 1
+
+#: 4-connectivity in the image plane only: the stacked windows of :func:`segments_separated` are
+#: labelled at once, without joining one window to the next.
+_IN_PLANE_4 = np.zeros((3, 3, 3), bool)
+_IN_PLANE_4[1] = [[False, True, False], [True, True, True], [False, True, False]]
+
+
+def segments_separated(
+    phase_map: PhaseMap,
+    x0,
+    y0,
+    dx,
+    dy,
+    phases,
+    *,
+    margin: int | None = None,
+    step: float | None = None,
+) -> np.ndarray:
+    """Whether the pixels of ``phases`` separate each segment's two ends locally.
+
+    Only the segments that meet a pixel of ``phases`` (:func:`segments_hit`, with ``step``) are
+    candidates. For each, the window is the bounding box of the pixels its samples visit (those of
+    its two ends: the samples' pixels are monotone along a segment), grown by ``margin`` pixels on
+    every side and wrapped periodically. The other pixels of the window are labelled with
+    4-connectivity (the FFT reference's convention: pixels that touch only at a corner carry no
+    load across it); the segment is separated iff the pixel under its start and the one under its
+    end have different labels, or either is in ``phases``.
+
+    Parameters
+    ----------
+    phase_map : PhaseMap
+    x0, y0, dx, dy : array_like
+        Segments ``(x0, y0) -> (x0 + dx, y0 + dy)`` in m (one value each per segment); the points
+        wrap periodically (:func:`pixel_index`).
+    phases : sequence of int
+        Phase indices that separate (the void phases).
+    margin : int or None
+        Pixels added on each side of the window, >= 0; None (default): :data:`SEPARATION_MARGIN`.
+    step : float or None
+        Sample spacing of the candidate test in m (:func:`segments_hit`).
+
+    Returns
+    -------
+    ndarray of bool, one per segment; a subset of :func:`segments_hit`'s.
+
+    Notes
+    -----
+    Vectorised: the candidates' windows are stacked, padded to the largest with pixels that join
+    nothing, and labelled by one :func:`scipy.ndimage.label` call per chunk of about
+    :data:`SEGMENT_CHUNK` pixels. Each segment's answer depends only on its own window.
+    """
+    from scipy import ndimage
+
+    if margin is None:
+        margin = SEPARATION_MARGIN
+    if isinstance(margin, (bool, np.bool_)) or not isinstance(margin, (int, np.integer)) or margin < 0:
+        raise ValueError(f"segments_separated: margin={margin!r} must be an integer >= 0")
+    x0, y0, dx, dy = (np.asarray(a, np.float64).ravel() for a in (x0, y0, dx, dy))
+    out = segments_hit(phase_map, x0, y0, dx, dy, phases, step=step)
+    cand = np.flatnonzero(out)
+    if cand.size == 0:
+        return out
+    ny, nx = phase_map.shape
+    px, py = phase_map.pixel_size
+    # unwrapped pixel (row, column) of both ends; rows grow downwards (row 0 is the top)
+    c0 = _floor_cell(x0[cand], px).astype(np.int64)
+    c1 = _floor_cell(x0[cand] + dx[cand], px).astype(np.int64)
+    r0 = (ny - 1) - _floor_cell(y0[cand], py).astype(np.int64)
+    r1 = (ny - 1) - _floor_cell(y0[cand] + dy[cand], py).astype(np.int64)
+    top, left = np.minimum(r0, r1) - margin, np.minimum(c0, c1) - margin
+    h, w = np.abs(r1 - r0) + 1 + 2 * margin, np.abs(c1 - c0) + 1 + 2 * margin
+    big_h, big_w = int(h.max()), int(w.max())
+    solid = np.ones(len(phase_map.names), bool)
+    solid[list(phases)] = False
+    rows_in, cols_in = np.arange(big_h), np.arange(big_w)
+    per = max(1, SEGMENT_CHUNK // (big_h * big_w))
+    for start in range(0, cand.size, per):
+        s = slice(start, start + per)
+        rr = np.mod(top[s, None] + rows_in, ny)
+        cc = np.mod(left[s, None] + cols_in, nx)
+        win = solid[phase_map.labels[rr[:, :, None], cc[:, None, :]]]
+        win &= (rows_in[None, :, None] < h[s, None, None]) & (cols_in[None, None, :] < w[s, None, None])
+        lab, _ = ndimage.label(win, structure=_IN_PLANE_4)
+        k = np.arange(len(rr))
+        a = lab[k, r0[s] - top[s], c0[s] - left[s]]
+        b = lab[k, r1[s] - top[s], c1[s] - left[s]]
+        out[cand[s]] = (a == 0) | (a != b)
+    return out

@@ -17,7 +17,8 @@ with its legend and the physical sample size, and the plane interpretation of th
     [model]
     plane = "strain"             # "strain" (circular cylinders, default) or "stress"
     matrix = "illite"            # matrix phase of the Mori-Tanaka estimate (default: largest)
-    bond_rule = "centroid"       # or "void_cut": also cut bonds whose path crosses a void (toolkit.tagging)
+    bond_rule = "centroid"       # "void_cut": also cut bonds whose path crosses a void; "separated": only
+                                 # those whose two disks the void separates locally (toolkit.tagging)
 
     [packing]                    # the DEM sample (see toolkit.inputs.packing_spec.PackingSpec)
     particles = 16000            # 50 .. 2^31 - 1, and what this machine's memory holds
@@ -65,10 +66,12 @@ __all__ = ["PLANES", "BOND_RULES", "Phase", "ImageSpec", "Case", "load_case", "p
 PLANES = ("strain", "stress")
 #: ``[model] bond_rule``: ``"centroid"`` (default) is the method's pure centroid rule (only disks
 #: centred in a void go); ``"void_cut"`` also cuts every bond whose centre-to-centre path crosses a
-#: void pixel, so thin cracks and pore seams cut the network. The default is chosen by measurement
-#: (docs/accuracy.md, "Thin cracks"): void_cut helps on thin cracks and hurts round pores.
-#: Same tuple as :data:`toolkit.tagging.BOND_RULES`.
-BOND_RULES = ("centroid", "void_cut")
+#: void pixel, so thin cracks and pore seams cut the network; ``"separated"`` cuts such a bond only
+#: when the void separates its two disks in the pixels round it (4-connected solid), so a crack
+#: across a bond cuts it and a round pore's edge that a bond clips does not. The default is chosen
+#: by measurement (docs/accuracy.md, "Thin cracks"): void_cut helps on thin cracks and hurts round
+#: pores. Same tuple as :data:`toolkit.tagging.BOND_RULES`.
+BOND_RULES = ("centroid", "void_cut", "separated")
 
 #: Largest case file read (a case is a few kB; this refuses e.g. an image given as the case).
 MAX_CASE_BYTES = 1 << 20
