@@ -521,7 +521,8 @@ def segments_hit(phase_map: PhaseMap, x0, y0, dx, dy, phases, *, step: float | N
 #: through one void pixel has no other row to go round by, so every clip would cut, as under
 #: ``"void_cut"``. A wider window joins the two ends round ever more of the void (round the tip of
 #: a crack the segment crosses near its end), so the test is kept as local as a clip allows.
-#: Measured 1 against 2 on the thin cracks and the bundled examples: docs/accuracy.md, "Thin cracks".
+#: Measured against 2: 1 has the smaller DEM error on 5 of 7 thin-crack cases, and both keep the
+#: bundled examples within 0.4 points of the centroid rule (docs/accuracy.md, "Thin cracks").
 SEPARATION_MARGIN = 1
 
 #: 4-connectivity in the image plane only: the stacked windows of :func:`segments_separated` are
