@@ -402,7 +402,12 @@ def test_separated_deterministic_independent_of_chunking_and_within_void_cut(mon
     monkeypatch.setattr(pm_module, "SEGMENT_CHUNK", 37)
     chunked = segments_separated(pmap, x0, y0, ddx, ddy, [1])
     np.testing.assert_array_equal(first, chunked)
-    assert not (first & ~hit).any() and 0 < first.sum() < hit.sum()
+    assert 0 < first.sum() < hit.sum()
+    # every separated segment crosses a void pixel: 2 of these 592 clip a void corner by less than
+    # the quarter-pixel sampling (missed by segments_hit, not by the exact box test), none by less
+    # than a thousandth of a pixel
+    fine = segments_hit(pmap, x0, y0, ddx, ddy, [1], step=MM / 1000)
+    assert not (first & ~fine).any() and (first & ~hit).sum() == 2
     # one segment at a time: the answer depends only on the segment's own window
     one = np.array([segments_separated(pmap, x0[k], y0[k], ddx[k], ddy[k], [1])[0] for k in range(200)])
     np.testing.assert_array_equal(one, first[:200])
@@ -491,3 +496,26 @@ def test_distributed_masks_equal_whole(tmp_path, ranks):
             assert out[f"{rule}:{shuffle}"] == 1, (rule, shuffle)
         assert out[f"separated_bonds:{shuffle}:cut"] > 0
         assert out[f"tag:{shuffle}"] == 1 and out[f"crossing:{shuffle}"] > 0
+
+
+def test_separated_cuts_through_the_corner_of_a_diagonal_void_line():
+    """A void line of pixels touching only at their corners (row i, column i) separates the solid
+    (4-connected, as the FFT sees it). The segment between the centres of the two solid pixels
+    beside a corner passes exactly through that corner, in no void pixel: every sample of the
+    path rule is in solid, yet the void separates its ends, so ``separated`` cuts it."""
+    n = 16
+    labels = np.zeros((n, n), np.int32)
+    labels[np.arange(n), np.arange(n)] = 1
+    pmap = _map(labels)
+    i = np.arange(2, 12)
+    # centres of pixels (row i + 1, column i) and (row i, column i + 1), x right, y up
+    x0, y0 = (i + 0.5) * MM, (n - 1.5 - i) * MM
+    dx = dy = np.full(len(i), 1.0 * MM)
+    assert not segments_hit(pmap, x0, y0, dx, dy, [1]).any()
+    assert segments_separated(pmap, x0, y0, dx, dy, [1]).all()
+    # along a pixel row, from column i - 1 to i + 1 through the void pixel (i, i): cut by both rules
+    xr, yr, dxr, dyr = (i - 0.5) * MM, (n - 0.5 - i) * MM, np.full(len(i), 2 * MM), np.zeros(len(i))
+    assert segments_hit(pmap, xr, yr, dxr, dyr, [1]).all()
+    assert segments_separated(pmap, xr, yr, dxr, dyr, [1]).all()
+    # beside the line: two neighbouring solid pixels of row i, columns i + 2 and i + 3: kept
+    assert not segments_separated(pmap, (i + 2.5) * MM, yr, np.full(len(i), 1.0 * MM), dyr, [1]).any()

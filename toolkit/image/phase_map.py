@@ -540,14 +540,14 @@ def segments_separated(
     phases,
     *,
     margin: int | None = None,
-    step: float | None = None,
 ) -> np.ndarray:
     """Whether the pixels of ``phases`` separate each segment's two ends locally.
 
-    Only the segments that meet a pixel of ``phases`` (:func:`segments_hit`, with ``step``) are
-    candidates. For each, the window is the bounding box of the pixels its samples visit (those of
-    its two ends: the samples' pixels are monotone along a segment), grown by ``margin`` pixels on
-    every side and wrapped periodically. The other pixels of the window are labelled with
+    The window of a segment is the box of the pixels of its two ends (which holds the whole
+    segment), grown by ``margin`` pixels on every side and wrapped periodically. Only segments
+    whose box holds a pixel of ``phases`` are candidates (counted exactly on a summed-area table:
+    no sampling along the segment, so a segment through the corner where two void pixels touch
+    is tested too). The other pixels of the window are labelled with
     4-connectivity (the FFT reference's convention: pixels that touch only at a corner carry no
     load across it); the segment is separated iff the pixel under its start and the one under its
     end have different labels, or either is in ``phases``.
@@ -562,12 +562,10 @@ def segments_separated(
         Phase indices that separate (the void phases).
     margin : int or None
         Pixels added on each side of the window, >= 0; None (default): :data:`SEPARATION_MARGIN`.
-    step : float or None
-        Sample spacing of the candidate test in m (:func:`segments_hit`).
 
     Returns
     -------
-    ndarray of bool, one per segment; a subset of :func:`segments_hit`'s.
+    ndarray of bool, one per segment.
 
     Notes
     -----
@@ -582,22 +580,26 @@ def segments_separated(
     if isinstance(margin, (bool, np.bool_)) or not isinstance(margin, (int, np.integer)) or margin < 0:
         raise ValueError(f"segments_separated: margin={margin!r} must be an integer >= 0")
     x0, y0, dx, dy = (np.asarray(a, np.float64).ravel() for a in (x0, y0, dx, dy))
-    out = segments_hit(phase_map, x0, y0, dx, dy, phases, step=step)
+    ny, nx = phase_map.shape
+    px, py = phase_map.pixel_size
+    solid = np.ones(len(phase_map.names), bool)
+    solid[list(phases)] = False
+    # unwrapped pixel (row, column) of both ends; rows grow downwards (row 0 is the top)
+    c0 = _floor_cell(x0, px).astype(np.int64)
+    c1 = _floor_cell(x0 + dx, px).astype(np.int64)
+    r0 = (ny - 1) - _floor_cell(y0, py).astype(np.int64)
+    r1 = (ny - 1) - _floor_cell(y0 + dy, py).astype(np.int64)
+    # candidates: a pixel of ``phases`` in the box of the two end pixels, which holds the whole
+    # segment (exact, no sampling: a segment through the corner between two void pixels that
+    # touch diagonally is a candidate too), counted on the image's periodic summed-area table
+    out = _box_count(~solid[phase_map.labels], np.minimum(r0, r1), np.minimum(c0, c1), r0, r1, c0, c1) > 0
     cand = np.flatnonzero(out)
     if cand.size == 0:
         return out
-    ny, nx = phase_map.shape
-    px, py = phase_map.pixel_size
-    # unwrapped pixel (row, column) of both ends; rows grow downwards (row 0 is the top)
-    c0 = _floor_cell(x0[cand], px).astype(np.int64)
-    c1 = _floor_cell(x0[cand] + dx[cand], px).astype(np.int64)
-    r0 = (ny - 1) - _floor_cell(y0[cand], py).astype(np.int64)
-    r1 = (ny - 1) - _floor_cell(y0[cand] + dy[cand], py).astype(np.int64)
+    c0, c1, r0, r1 = c0[cand], c1[cand], r0[cand], r1[cand]
     top, left = np.minimum(r0, r1) - margin, np.minimum(c0, c1) - margin
     h, w = np.abs(r1 - r0) + 1 + 2 * margin, np.abs(c1 - c0) + 1 + 2 * margin
     big_h, big_w = int(h.max()), int(w.max())
-    solid = np.ones(len(phase_map.names), bool)
-    solid[list(phases)] = False
     rows_in, cols_in = np.arange(big_h), np.arange(big_w)
     per = max(1, SEGMENT_CHUNK // (big_h * big_w))
     for start in range(0, cand.size, per):
@@ -612,3 +614,19 @@ def segments_separated(
         b = lab[k, r1[s] - top[s], c1[s] - left[s]]
         out[cand[s]] = (a == 0) | (a != b)
     return out
+
+
+def _box_count(mask: np.ndarray, top, left, r0, r1, c0, c1) -> np.ndarray:
+    """Pixels of ``mask`` in each periodic box of rows ``top .. top + |r1 - r0|`` and columns
+    ``left .. left + |c1 - c0|`` (unwrapped indices; boxes no larger than the image), from one
+    summed-area table of the mask wrapped by the largest box."""
+    ny, nx = mask.shape
+    h, w = np.abs(r1 - r0) + 1, np.abs(c1 - c0) + 1
+    if len(h) == 0:
+        return np.zeros(0, np.int64)
+    wrapped = np.pad(mask, ((0, int(h.max())), (0, int(w.max()))), mode="wrap")
+    sat = np.zeros((wrapped.shape[0] + 1, wrapped.shape[1] + 1), np.int32 if mask.size < 2**31 else np.int64)
+    np.cumsum(np.cumsum(wrapped, axis=0, dtype=sat.dtype), axis=1, out=sat[1:, 1:])
+    t, lf = np.mod(top, ny), np.mod(left, nx)
+    b, rt = t + h, lf + w
+    return sat[b, rt] - sat[t, rt] - sat[b, lf] + sat[t, lf]
