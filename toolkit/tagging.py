@@ -3,8 +3,8 @@
 :func:`tag_packing` gives each disk the phase of the pixel under its centre (the images module's
 eq. (1) lookup), deletes void disks with their bonds, with the bond rule ``"void_cut"`` also cuts
 the bonds whose path crosses a void pixel, with ``"separated"`` only those of them whose two disks
-the void separates locally (``"centroid"`` is the method's pure centroid rule, which keeps them
-all), and removes the clusters that do not span the periodic sample (islands, floating:
+the void separates locally (the default; ``"centroid"`` is the method's pure centroid rule, which
+keeps them all), and removes the clusters that do not span the periodic sample (islands, floating:
 :mod:`toolkit.packing.spanning`). It keeps every spanning one: a network that void layers cut
 into slabs keeps all its slabs, which carry the stretch along them and nothing across (the
 report's :class:`~toolkit.span.Span` says so in one line); with no spanning cluster the largest
@@ -196,7 +196,7 @@ class TagReport:
     removed_disconnected: int
     n_before: int
     bonds_cut: int = 0  # bonds between solid disks cut by the bond rule (their path crosses a void)
-    bond_rule: str = "centroid"
+    bond_rule: str = "separated"
     span: Span | None = None  # what the kept network spans (toolkit.span): its reason line, if any
 
 
@@ -276,7 +276,7 @@ def _cut_bonds(
 
 
 def tag_packing(
-    packing: Packing, phase_map, void: tuple | list = (), comm=None, *, bond_rule: str = "centroid"
+    packing: Packing, phase_map, void: tuple | list = (), comm=None, *, bond_rule: str = "separated"
 ) -> tuple[Packing, TagReport]:
     """Phase of the pixel under each disk centre; void disks, void-crossing bonds, disconnected disks removed.
 
@@ -287,10 +287,10 @@ def tag_packing(
     phase_map : toolkit.image.phase_map.PhaseMap
     void : names of void phases (disks there are deleted with their bonds).
     bond_rule : {"centroid", "void_cut", "separated"}
-        ``"centroid"`` (default): only the void disks' bonds go. ``"void_cut"``: a bond whose
-        segment between the two centres (minimum image) crosses a void pixel is cut too.
-        ``"separated"``: such a bond is cut only if the void separates its two disks in the
-        pixels round the segment (:func:`separated_bonds`).
+        ``"separated"`` (default): a bond whose segment between the two centres (minimum image)
+        crosses a void is cut if the void separates its two disks in the pixels round the
+        segment (:func:`separated_bonds`). ``"centroid"``: only the void disks' bonds go.
+        ``"void_cut"``: every bond whose segment crosses a void pixel is cut.
     comm : mpi4py communicator or None
         Needed when ``packing`` is distributed (:mod:`toolkit.mpi.blocks`; collective then: every
         rank holds the whole phase map, tags its own rows and gets its block of the result).

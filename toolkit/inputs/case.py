@@ -17,8 +17,8 @@ with its legend and the physical sample size, and the plane interpretation of th
     [model]
     plane = "strain"             # "strain" (circular cylinders, default) or "stress"
     matrix = "illite"            # matrix phase of the Mori-Tanaka estimate (default: largest)
-    bond_rule = "centroid"       # "void_cut": also cut bonds whose path crosses a void; "separated": only
-                                 # those whose two disks the void separates locally (toolkit.tagging)
+    bond_rule = "separated"      # cut bonds whose two disks a void separates locally (default); "centroid":
+                                 # the method's rule, only void disks go; "void_cut": any bond over a void
 
     [packing]                    # the DEM sample (see toolkit.inputs.packing_spec.PackingSpec)
     particles = 16000            # 50 .. 2^31 - 1, and what this machine's memory holds
@@ -64,13 +64,14 @@ except ModuleNotFoundError:  # pragma: no cover
 __all__ = ["PLANES", "BOND_RULES", "Phase", "ImageSpec", "Case", "load_case", "parse_case"]
 
 PLANES = ("strain", "stress")
-#: ``[model] bond_rule``: ``"centroid"`` (default) is the method's pure centroid rule (only disks
-#: centred in a void go); ``"void_cut"`` also cuts every bond whose centre-to-centre path crosses a
-#: void pixel, so thin cracks and pore seams cut the network; ``"separated"`` cuts such a bond only
-#: when the void separates its two disks in the pixels round it (4-connected solid), so a crack
-#: across a bond cuts it and a round pore's edge that a bond clips does not. The default is chosen
-#: by measurement (docs/accuracy.md, "Thin cracks"): void_cut helps on thin cracks and hurts round
-#: pores. Same tuple as :data:`toolkit.tagging.BOND_RULES`.
+#: ``[model] bond_rule``: ``"centroid"`` is the method's pure centroid rule (only disks centred in
+#: a void go); ``"void_cut"`` also cuts every bond whose centre-to-centre path crosses a void
+#: pixel, so thin cracks and pore seams cut the network; ``"separated"`` (the default) cuts such a
+#: bond only when the void separates its two disks in the pixels round it (4-connected solid), so
+#: a crack or void layer across a bond cuts it and a round pore's edge that a bond clips does not.
+#: The default is chosen by measurement (docs/accuracy.md, "Thin cracks"): on thin cracks it
+#: removes most of centroid's error, on the bundled examples it moves no entry by more than 0.4
+#: points, where void_cut costs up to 9. Same tuple as :data:`toolkit.tagging.BOND_RULES`.
 BOND_RULES = ("centroid", "void_cut", "separated")
 
 #: Largest case file read (a case is a few kB; this refuses e.g. an image given as the case).
@@ -177,7 +178,7 @@ class Case:
     sample_size: tuple[float, float] | None = None
     image: ImageSpec | None = None
     matrix: str | None = None
-    bond_rule: str = "centroid"
+    bond_rule: str = "separated"
     output_dir: Path | None = None
     packing: Mapping[str, object] = field(default_factory=dict)
     path: Path | None = None
@@ -314,7 +315,7 @@ def parse_case(text: str, *, path: str | Path | None = None) -> Case:
     if plane not in PLANES:
         raise CaseError(f"{where}: [model] plane={plane!r} must be one of {', '.join(map(repr, PLANES))}")
 
-    bond_rule = model.get("bond_rule", "centroid")
+    bond_rule = model.get("bond_rule", "separated")
     if bond_rule not in BOND_RULES:
         raise CaseError(
             f"{where}: [model] bond_rule={bond_rule!r} must be one of {', '.join(map(repr, BOND_RULES))}"
