@@ -24,6 +24,18 @@ isotropic :func:`~toolkit.meanfield.pscm.mori_tanaka` and :func:`~toolkit.meanfi
 When every phase is a layer of the same normal, both give the exact laminate stiffness, whatever
 the reference (the layer polarization makes the formula independent of C0).
 
+*Void layers.* A void layer's direction has lost all stiffness: the fixed point is the rank-one
+tensor of slabs along the layers (:mod:`toolkit.span`), whose acoustic tensor along the layer
+normal is zero; the reference medium of P is regularised by :data:`_REGULARISE` for it, so that
+P there is of size 1 / (1e-12 |C|) and round-off in C0 is amplified by 1e12. In the grid axes
+the zeros are exact (a normal (0, 1) meets no round-off); at 45 degrees they are not: the plain
+self-consistent solve wandered at 1e-5 relative and did not converge, and Mori-Tanaka's
+stiffness along the layers moved by 1e-5 with the angle (measured on a (1, 1) void-layer image).
+So both schemes solve in the axes of each composition's largest layer family of zero shear
+modulus and turn the result back: the schemes are objective (isotropic phases), and the layers'
+zeros stay zeros (across / along 1e-12, the regularisation). A composition without such a layer
+is solved in the grid axes, as before (bit for bit).
+
 Tensors are Mandel matrices inside; inputs and the returned stiffness are Voigt (xx, yy, xy,
 engineering shear), Pa per unit thickness, as everywhere in the toolkit. Mori-Tanaka with
 phases of different shapes can be asymmetric (a known property of the scheme, Benveniste, Dvorak
@@ -112,6 +124,32 @@ def _sym(M):
     return 0.5 * (M + np.swapaxes(M, -1, -2))
 
 
+def _layer_frame(w, Cr, a, t) -> np.ndarray:
+    """Per composition, the angle of its largest layer family (``aspect = inf``) of zero shear
+    modulus (a void layer, or a fluid's), 0 without one, (m,)."""
+    layer_w = np.where(np.isinf(a) & (w > 0) & (Cr[..., 2, 2] == 0), w, -1.0)
+    pick = np.argmax(layer_w, axis=1)
+    rows = np.arange(w.shape[0])
+    return np.where(layer_w[rows, pick] > 0, t[rows, pick], 0.0)
+
+
+def _frame_angles(a, t, theta) -> np.ndarray:
+    """The shapes' angles in the axes turned by ``theta`` (m,); a circle's stays 0, so that its
+    quadrature nodes keep their place against the layers whatever their angle."""
+    return np.where(a == 1, 0.0, t - theta[:, None])
+
+
+def _rotation(theta: np.ndarray) -> np.ndarray:
+    """Mandel matrices (m, 3, 3) taking tensors into axes turned by ``theta``: ``M' = R M R^T``."""
+    c, s = np.cos(theta), np.sin(theta)
+    cs = np.sqrt(2.0) * c * s
+    R = np.empty(theta.shape + (3, 3))
+    R[..., 0, :] = np.stack([c * c, s * s, cs], -1)
+    R[..., 1, :] = np.stack([s * s, c * c, -cs], -1)
+    R[..., 2, :] = np.stack([-cs, cs, c * c - s * s], -1)
+    return R
+
+
 def _out(M: np.ndarray, single: bool) -> np.ndarray:
     C = from_mandel(M)
     return C[0] if single else C
@@ -143,7 +181,11 @@ def mori_tanaka_shapes(fractions, bulk, shear, aspect, angle, *, matrix: int, ra
     """
     w, Cr, a, t, single = _inputs(fractions, bulk, shear, aspect, angle, matrix)
     i = _matrix_index(matrix, w.shape[1])
-    M = _estimate(w, Cr, directions(a, t), Cr[:, i])
+    theta = _layer_frame(w, Cr, a, t)  # the void layers' axes, as in sc_shapes (module notes)
+    M = _estimate(w, Cr, directions(a, _frame_angles(a, t, theta)), Cr[:, i])
+    if theta.any():
+        R = _rotation(theta)
+        M = np.swapaxes(R, -1, -2) @ M @ R
     return _out(M if raw else _sym(M), single)
 
 
@@ -160,7 +202,8 @@ def sc_shapes(fractions, bulk, shear, aspect, angle, *, tol: float = 1e-12):
     -------
     C : (3, 3) or (m, 3, 3) ndarray
         Effective stiffness, Voigt (xx, yy, xy; engineering shear), Pa per unit thickness,
-        symmetric. Zero past the percolation point of the soft phases (never NaN).
+        symmetric. Zero past the percolation point of the soft phases (never NaN); zero with
+        void layers and void islands together (Notes).
 
     Raises
     ------
@@ -180,6 +223,17 @@ def sc_shapes(fractions, bulk, shear, aspect, angle, *, tol: float = 1e-12):
     fallen below 1e-12 of the Voigt average: past percolation of voids (and of phases of zero
     shear) the fixed point is C = 0 and the iterates decay to it geometrically.
 
+    *Void layers with void islands.* A void layer family forces the effective medium to the
+    rank-one tensor of slabs along the layers (module notes): stiff only along them, like
+    unconnected fibres. A void island (any finite ellipse of zero stiffness) embedded in that
+    medium cuts every fibre through it, and its strain concentration along the fibres is
+    unbounded: with the medium regularised by r, ``1 - c P_tt = O(sqrt(r / c))``, so A_tt grows
+    like ``(c / r)^(1/2)`` and the estimate's stiffness along falls to 0. The scheme's answer is
+    therefore C = 0 exactly, returned without iterating. Iterated, the quadrature of P cannot
+    resolve the ``sqrt(r / c)`` peak: the result depended on whether a node fell on it (17 GPa
+    against 0 for the same composition turned by 0.46 rad) or stalled at ~1e-7 of the start
+    (measured, 60/20/10/10 % matrix / void layers / void circles / stiff layers).
+
     *Existence.* For circles this is the PSCM, whose fixed point exists and is unique (see
     :func:`toolkit.meanfield.pscm.pscm`). For ellipses uniqueness is not proven; the iteration
     from the Voigt side selects the stiffest fixed point, which is the physical branch for the
@@ -189,12 +243,21 @@ def sc_shapes(fractions, bulk, shear, aspect, angle, *, tol: float = 1e-12):
         raise InputError(f"tol={tol!r} must be a number in (0, 1)")
     tol = max(float(tol), 8 * np.finfo(float).eps)
     w, Cr, a, t, single = _inputs(fractions, bulk, shear, aspect, angle)
-    xi = directions(a, t)  # the shapes' quadrature, once
+    # solve in the axes of the largest void layer family: there its normal is exactly (0, 1), and
+    # the zeros of a laminate cut by a void layer stay exact zeros (module notes)
+    theta = _layer_frame(w, Cr, a, t)
+    xi = directions(a, _frame_angles(a, t, theta))  # the shapes' quadrature, once
     ww = w[..., None, None]
     C = np.where(ww > 0, ww * Cr, 0.0).sum(axis=1)  # Voigt average
     scale = np.linalg.norm(C, axis=(-2, -1))
     out = np.zeros_like(C)
-    rows = np.arange(C.shape[0])
+    # void layers and void islands: C = 0 exactly, the scheme's limit (Notes); not iterated
+    void = (w > 0) & ~Cr.any(axis=(-2, -1))
+    live = ~((void & np.isinf(a)).any(axis=1) & (void & ~np.isinf(a)).any(axis=1))
+    if not live.any():
+        return _out(out, single)
+    rows = np.flatnonzero(live)
+    w, Cr, xi, C, scale, ww = (x[live] for x in (w, Cr, xi, C, scale, ww))
     dF = dG = None  # Anderson history: differences of residuals and of images, (m, 9, depth)
     f_prev = g_prev = None
     for _ in range(_MAXITER):
@@ -211,6 +274,9 @@ def sc_shapes(fractions, bulk, shear, aspect, angle, *, tol: float = 1e-12):
             out[rows[done]] = g[done]
             keep = ~done
             if not keep.any():
+                if theta.any():  # back from the layers' axes
+                    R = _rotation(theta)
+                    out = _sym(np.swapaxes(R, -1, -2) @ out @ R)
                 return _out(out, single)
             rows, w, Cr, xi, C, g, f, scale, ww = (x[keep] for x in (rows, w, Cr, xi, C, g, f, scale, ww))
             if dF is not None:

@@ -226,3 +226,65 @@ def test_dilute_limit_is_one_isolated_ellipse(aspect, angle):
     ):
         got = to_mandel(C - elastic.stiffness_2d(km, mm)) / f
         np.testing.assert_allclose(got, slope, rtol=0, atol=1e-4 * np.abs(slope).max())
+
+
+# --- void layers: past the percolation of the solid across them (issue 22) -------------------
+
+
+def in_frame(C, theta):
+    """Voigt ``C`` read in axes turned by ``theta``: along, across, shear, the largest coupling."""
+    from toolkit.meanfield.ellipse import from_mandel
+
+    R = rotation(-theta)
+    Cf = from_mandel(R @ to_mandel(C) @ R.T)
+    coupling = max(abs(Cf[0, 1]), abs(Cf[0, 2]), abs(Cf[1, 2]))
+    return {"along": Cf[0, 0], "across": Cf[1, 1], "shear": Cf[2, 2], "coupling": coupling}
+
+
+ANGLES = [0.0, np.pi / 4, np.arctan2(1, 2), np.pi / 6, 0.3, np.pi / 2]
+
+
+@pytest.mark.parametrize("theta", ANGLES)
+def test_an_inclined_void_layer_gives_the_exact_laminate_with_zeros_across(theta):
+    """Layers at any angle with a void layer among them: both schemes give the exact laminate,
+    ``sum f E'`` along (each layer in uniaxial stress, ``E' = 4 k mu / (k + mu)``) and 0 across,
+    in shear and in coupling, to 1e-9 of it. (At 45 degrees the self-consistent solve in the
+    grid axes wandered at 1e-5 and did not converge: it is solved in the layers' axes.)"""
+    f = np.array([0.6, 0.15, 0.25])
+    k, mu = np.array([48.0, 240.0, 0.0]) * GPA, np.array([24.0, 120.0, 0.0]) * GPA
+    along = float(np.sum(f[:2] * 4 * k[:2] * mu[:2] / (k[:2] + mu[:2])))
+    shapes = (np.full(3, np.inf), np.full(3, theta))
+    for C in (sc_shapes(f, k, mu, *shapes), mori_tanaka_shapes(f, k, mu, *shapes, matrix=0)):
+        assert np.isfinite(C).all()
+        fr = in_frame(C, theta)
+        assert fr["along"] == pytest.approx(along, rel=1e-9)
+        assert max(abs(fr["across"]), abs(fr["shear"]), fr["coupling"]) <= 1e-9 * along
+
+
+@pytest.mark.parametrize("theta", ANGLES)
+def test_void_layers_with_void_islands_give_zero_self_consistently(theta):
+    """Void layers leave slabs (fibres along the layers); a void circle in that medium cuts the
+    fibres through it, its strain concentration along them is unbounded and the self-consistent
+    stiffness is 0 (aligned.sc_shapes notes). Iterated, the answer depended on the angle (17 GPa
+    at 0, 0 at 0.46 rad, no convergence at 0.3). Mori-Tanaka keeps the matrix as reference:
+    finite, the same at every angle, still 0 across."""
+    f = [0.6, 0.2, 0.1, 0.1]
+    k, mu = [48 * GPA, 0.0, 0.0, 240 * GPA], [24 * GPA, 0.0, 0.0, 120 * GPA]
+    aspect, angle = [np.inf, np.inf, 1.0, np.inf], [theta, theta, 0.0, theta]
+    assert not sc_shapes(f, k, mu, aspect, angle).any()
+    fr = in_frame(mori_tanaka_shapes(f, k, mu, aspect, angle, matrix=0), theta)
+    assert fr["along"] == pytest.approx(58.666666666667 * GPA, rel=1e-9)
+    assert max(abs(fr["across"]), abs(fr["shear"]), fr["coupling"]) <= 1e-9 * fr["along"]
+
+
+@pytest.mark.parametrize("theta", ANGLES)
+def test_void_layers_with_stiff_circles_do_not_depend_on_the_angle(theta):
+    """Stiff circles in the slabs: the self-consistent estimate is solved in the layers' axes
+    with the circles' quadrature nodes fixed in them, so the same composition turned by any
+    angle gives the same tensor turned (before: 87.01 GPa along at 0, 86.75 at 0.3 rad)."""
+    f = [0.6, 0.2, 0.1, 0.1]
+    k, mu = [48 * GPA, 0.0, 500 * GPA, 240 * GPA], [24 * GPA, 0.0, 300 * GPA, 120 * GPA]
+    ref = sc_shapes(f, k, mu, [np.inf, np.inf, 1.0, np.inf], [0.0] * 4)
+    fr = in_frame(sc_shapes(f, k, mu, [np.inf, np.inf, 1.0, np.inf], [theta, theta, 0.0, theta]), theta)
+    assert fr["along"] == pytest.approx(ref[0, 0], rel=1e-9)
+    assert max(abs(fr["across"]), abs(fr["shear"]), fr["coupling"]) <= 1e-9 * fr["along"]
