@@ -72,7 +72,10 @@ def _christensen_lo(c, ki, mi, km, mm):
     sq = np.sqrt(np.maximum(B * B - A * C, 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         x = np.where(B <= 0, C / (sq - B), (-B - sq) / A)
-    return x
+    # C >= 0 in exact arithmetic, but near c = 1 it is a difference of terms far larger than it
+    # (a void: C = (1 - c)^4 from terms of (1 - c)^2): at c = 1 - 1e-6 it came out -1e-22 and
+    # the shear modulus -2e-7 Pa. The root is non-negative: round-off below 0 is 0.
+    return np.maximum(x, 0.0)
 
 
 # --- the n-phase generalisation: dipoles of coated cylinders in the effective medium -------------
