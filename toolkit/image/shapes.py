@@ -62,7 +62,14 @@ aspect 1, angle 0 and no domains.
 
 Digital topology: one ``connectivity`` applies to every phase. With ``connectivity=2`` two phases
 can both cross at a diagonal pixel contact (a checkerboard is one spanning network in each phase);
-``connectivity=1`` (default) never lets two phases' domains cross.
+``connectivity=1`` (default) never lets two phases' domains cross. ``void`` names phases labelled
+with corner neighbours too, whatever ``connectivity``: the dual of the solid's edge connectivity
+(the 4/8 pair of digital topology, under which a solid and its complement never cross either).
+Why: the FFT reference lets no load through a corner contact, so void pixels that touch at a
+corner cut the solid there (:mod:`toolkit.image.span_image`); a one-pixel void line at 45 degrees
+is then a void layer, as the solid sees it, not a row of one-pixel islands (measured on a
+void-layer image: as islands, ``sc_shapes`` gave 0 and ``mori_tanaka_shapes`` 1.5 % below the
+laminate).
 """
 
 from __future__ import annotations
@@ -540,7 +547,12 @@ def _phase_shape(name, mask, fraction, dx, dy, connectivity) -> PhaseShape:
 
 
 def shapes_from_labels(
-    labels, names: Sequence[str], pixel_size: tuple[float, float], *, connectivity: int = 1
+    labels,
+    names: Sequence[str],
+    pixel_size: tuple[float, float],
+    *,
+    connectivity: int = 1,
+    void: Sequence[str] = (),
 ) -> dict[str, PhaseShape]:
     """One ellipse per phase of a periodic label image (see the module docstring for the method).
 
@@ -555,6 +567,9 @@ def shapes_from_labels(
     connectivity : {1, 2}
         1 (default): pixels sharing an edge are connected; 2: also pixels sharing a corner. Applies
         across the periodic edges and corners too.
+    void : sequence of str, optional
+        Void phases: labelled with corner neighbours too (connectivity 2), the dual of the
+        solid's edges (module notes). Names not in ``names`` are an InputError.
 
     Returns
     -------
@@ -564,6 +579,10 @@ def shapes_from_labels(
     """
     connectivity = _check_connectivity(connectivity)
     raw, names, dx, dy = _check_labels(labels, names, pixel_size)
+    void = (void,) if isinstance(void, str) else tuple(void)
+    unknown = [v for v in void if v not in names]
+    if unknown:
+        raise InputError(f"shapes_from_labels: void phase '{unknown[0]}' is not one of {', '.join(names)}")
     counts = np.bincount(raw.ravel().astype(np.intp), minlength=len(names))
     out: dict[str, PhaseShape] = {}
     for k, name in enumerate(names):
@@ -571,11 +590,12 @@ def shapes_from_labels(
         if counts[k] == 0:
             out[name] = PhaseShape(name, 0.0, 1.0, 0.0, 0, 0.0)
         else:
-            out[name] = _phase_shape(name, raw == k, fraction, dx, dy, connectivity)
+            conn = 2 if name in void else connectivity
+            out[name] = _phase_shape(name, raw == k, fraction, dx, dy, conn)
     return out
 
 
-def phase_shapes(phase_map, *, connectivity: int = 1) -> dict[str, PhaseShape]:
+def phase_shapes(phase_map, *, connectivity: int = 1, void: Sequence[str] = ()) -> dict[str, PhaseShape]:
     """One ellipse per phase of a :class:`~toolkit.image.phase_map.PhaseMap`.
 
     Parameters
@@ -584,6 +604,9 @@ def phase_shapes(phase_map, *, connectivity: int = 1) -> dict[str, PhaseShape]:
         The periodic phase image with its physical size (``pixel_size`` gives ``(dx, dy)`` in m).
     connectivity : {1, 2}
         See :func:`shapes_from_labels`.
+    void : sequence of str, optional
+        The void phases (a case's ``[p.name for p in case.phases if p.void]``), labelled with
+        corner neighbours too; see :func:`shapes_from_labels`.
 
     Returns
     -------
@@ -591,5 +614,5 @@ def phase_shapes(phase_map, *, connectivity: int = 1) -> dict[str, PhaseShape]:
         In legend order.
     """
     return shapes_from_labels(
-        phase_map.labels, phase_map.names, phase_map.pixel_size, connectivity=connectivity
+        phase_map.labels, phase_map.names, phase_map.pixel_size, connectivity=connectivity, void=void
     )

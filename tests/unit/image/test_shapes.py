@@ -370,3 +370,26 @@ def test_a_cluster_that_closes_one_way_only_is_a_network_not_a_layer():
     r = shapes_from_labels(rough, AB, (1.0, 1.0))["b"]
     assert (1, 0) in r.windings and (0, 1) not in r.windings  # it closes around x only
     assert r.families[0].kind == "network" and 1.0 <= r.families[0].aspect < 3.0
+
+
+def test_void_phases_take_corner_neighbours_the_dual_of_the_solids_edges():
+    """A one-pixel void line at 45 degrees (pixels joined only at corners) cuts the edge-connected
+    solid (toolkit.image.span_image); with ``void`` it is a void layer along it, as the solid sees
+    it, instead of a row of one-pixel islands; the other phases keep edge neighbours."""
+    n = 24
+    i, j = np.mgrid[0:n, 0:n]
+    lab = np.zeros((n, n), np.int32)
+    lab[(i + j) % n == 0] = 1
+    lab[(i + j) % n == 9] = 2  # a corner-joined line of a solid phase: still islands
+    names = ["matrix", "pores", "grains"]
+    plain = shapes_from_labels(lab, names, (1.0, 1.0))
+    assert [f.kind for f in plain["pores"].families] == ["islands"] and plain["pores"].domains == n
+    dual = shapes_from_labels(lab, names, (1.0, 1.0), void=["pores"])
+    (fam,) = dual["pores"].families
+    assert fam.kind == "layers" and math.isinf(fam.aspect) and fam.angle == pytest.approx(math.pi / 4)
+    assert dual["pores"].windings == ((1, 1),) and dual["pores"].domains == 1
+    assert dual["grains"] == plain["grains"] and dual["matrix"] == plain["matrix"]
+    pm = PhaseMap(lab, tuple(names), (1.0, 1.0))
+    assert phase_shapes(pm, void="pores") == dual
+    with pytest.raises(InputError, match="void phase 'crack' is not one of"):
+        shapes_from_labels(lab, names, (1.0, 1.0), void=["crack"])

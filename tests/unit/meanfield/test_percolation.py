@@ -118,3 +118,29 @@ def test_gsc_shear_is_never_negative_as_the_matrix_vanishes():
         c = 1 - 10.0**-e
         k, mu = gsc.generalized_self_consistent([1 - c, c], K[::2], MU[::2], matrix=0)
         assert np.isfinite([k, mu]).all() and k > 0 and mu >= 0, e
+
+
+def test_a_corner_joined_void_line_is_a_void_layer_to_the_shape_schemes_with_void_shapes():
+    """A one-pixel void line at 45 degrees cuts the solid (span rank 1), but with edge neighbours
+    for every phase its pixels are islands and the shape schemes keep ~75 GPa across it; with
+    the voids labelled by corners too (``phase_shapes(..., void=)``, the dual of the solid's
+    edges) it is a layer and both schemes give the laminate, 0 across."""
+    n = 48
+    i, j = np.mgrid[0:n, 0:n]
+    lab = np.zeros((n, n), np.int32)
+    lab[(i + j) % n == 0] = 2
+    lab[np.isin((i + j) % n, range(10, 16))] = 1
+    pm = PhaseMap(lab, NAMES, (1e-2, 1e-2))
+    span = image_span(pm, ["voids"])
+    assert span.rank == 1 and span.direction == (1, 1)
+    f = [pm.fractions[n] for n in NAMES]
+    plain = analytic_estimates(NAMES, f, K, MU, plane="strain", matrix="matrix", shapes=phase_shapes(pm))
+    assert span.frame(plain.schemes["sc_shapes"])["across"] > 50e9
+    dual = analytic_estimates(
+        NAMES, f, K, MU, plane="strain", matrix="matrix", shapes=phase_shapes(pm, void=["voids"])
+    )
+    along = float(np.sum(np.array(f[:2]) * 4 * np.array(K[:2]) * MU[:2] / (np.array(K[:2]) + MU[:2])))
+    for name in ("sc_shapes", "mori_tanaka_shapes"):
+        fr = span.frame(dual.schemes[name])
+        assert fr["along"] == pytest.approx(along, rel=1e-9)
+        assert max(abs(fr["across"]), abs(fr["shear"]), fr["coupling"]) <= 1e-9 * along
