@@ -57,7 +57,7 @@ def pscm_case(
         from toolkit.pipeline.preflight import case_phase_map
 
         pmap = case_phase_map(case, require_solid=True)
-        found = phase_shapes(pmap) if shapes else None
+        found = phase_shapes(pmap, void=[p.name for p in case.phases if p.void]) if shapes else None
         if fractions is None:
             fractions = [pmap.fractions[n] for n in case.phase_names]
     elif fractions is None:

@@ -145,7 +145,7 @@ def cmd_inspect(args) -> int:
     out_dir = Path(args.out) if args.out else case.output_dir
     (preview,) = _destination(args, out_dir, ["phases.png"], inputs=_case_inputs(case))
     pmap = case_phase_map(case)
-    shapes = shapes_dict(phase_shapes(pmap))
+    shapes = shapes_dict(phase_shapes(pmap, void=[p.name for p in case.phases if p.void]))
     if is_root():
         out_dir.mkdir(parents=True, exist_ok=True)
         render_preview(pmap, preview)

@@ -445,7 +445,8 @@ def mean_field(case: Case, report, cal, pmap=None):
     from toolkit.image.shapes import phase_shapes
 
     names = case.phase_names
-    shapes = phase_shapes(pmap) if pmap is not None else None
+    voids = [p.name for p in case.phases if p.void]  # joined at corners too: the solid's dual
+    shapes = phase_shapes(pmap, void=voids) if pmap is not None else None
     bulk, shear = case.moduli_2d()
     f_image = [report.image_fractions[n] for n in names]
     target = analytic_estimates(
