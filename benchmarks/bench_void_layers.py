@@ -59,6 +59,7 @@ bond_rule = "{rule}"
 [packing]
 particles = {n}
 seed = {seed}
+sizing = "{sizing}"
 
 [phases.matrix]
 K = 40e9
@@ -154,7 +155,13 @@ def layer_image(
 
 
 def write_case(
-    folder: Path, img: np.ndarray, name: str, rule: str = "centroid", n: int = 4000, seed: int = 1
+    folder: Path,
+    img: np.ndarray,
+    name: str,
+    rule: str = "separated",
+    n: int = 4000,
+    seed: int = 1,
+    sizing: str = "uniform",
 ):
     """``folder/case.toml`` beside ``folder/image.png`` -> the parsed case."""
     from PIL import Image
@@ -170,6 +177,7 @@ def write_case(
         image="image.png",
         n=n,
         seed=seed,
+        sizing=sizing,
         matrix=MATRIX,
         layer=LAYER,
         void=VOID,
@@ -234,6 +242,7 @@ def dem(case, work: Path, cache: Path) -> dict:
         "disks": result.packing.n,
         "bonds": result.packing.n_bonds,
         "cut": result.tag_report.bonds_cut,
+        "network": result.tag_report.span,
         "seconds": time.perf_counter() - t0,
     }
 
@@ -246,13 +255,16 @@ def _ratios(fr: dict) -> str:
 
 
 def main() -> None:
+    from toolkit.inputs.case import BOND_RULES
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windings", nargs="+", default=list(WINDINGS), choices=list(WINDINGS))
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--fft-only", action="store_true", help="the span, FFT and mean field, no DEM")
-    ap.add_argument("--rules", nargs="+", default=["centroid", "void_cut"], choices=["centroid", "void_cut"])
+    ap.add_argument("--rules", nargs="+", default=["separated", "centroid"], choices=list(BOND_RULES))
     ap.add_argument("--particles", type=int, default=4000)
     ap.add_argument("--seed", type=int, default=1, help="packing seed")
+    ap.add_argument("--sizing", choices=("uniform", "adaptive"), default="uniform", help="[packing] sizing")
     ap.add_argument("--cache", type=Path, default=None)
     args = ap.parse_args()
     from toolkit.pipeline.preflight import case_phase_map
@@ -287,7 +299,7 @@ def main() -> None:
                     continue
                 for rule in args.rules:
                     sub = folder / rule
-                    case_r = write_case(sub, img, name, rule, args.particles, args.seed)
+                    case_r = write_case(sub, img, name, rule, args.particles, args.seed, args.sizing)
                     d = dem(case_r, sub, cache)
                     fd, ff = span.frame(d["C_dem"]), span.frame(d["C_ff"])
                     along = fd["along"] / ff["along"] - 1
@@ -297,7 +309,7 @@ def main() -> None:
                         f"  DEM {rule:9s} {d['disks']} disks, {d['bonds']} bonds ({d['cut']} cut), "
                         f"{d['seconds']:.0f} s: along {100 * along:+.1f} % of the FFT, across "
                         f"{100 * across:+.2f} %, shear {100 * shear:+.2f} % of its along "
-                        f"({'meets' if ok else 'misses'} the done line)"
+                        f"({'meets' if ok else 'misses'} the done line); network rank {d['network'].rank}"
                     )
 
 

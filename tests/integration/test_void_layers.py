@@ -26,6 +26,7 @@ import pytest
 
 from toolkit.image.text import write_text_image
 from toolkit.inputs.case import load_case
+from toolkit.pipeline.outputs import write_outputs
 from toolkit.pipeline.run import run_case
 
 pytestmark = [pytest.mark.lammps, pytest.mark.slow]
@@ -67,6 +68,7 @@ def run(folder: Path, labels: np.ndarray, cache: Path, solver=None):
     (folder / "case.toml").write_text("\n".join(lines) + "\n")
     case = load_case(folder / "case.toml")
     result = run_case(case, cache=cache, run_dir=folder / "run", overwrite=True, solver=solver)
+    write_outputs(result, folder / "run")
     return result, json.loads((folder / "run" / "results.json").read_text())
 
 
@@ -84,7 +86,9 @@ def test_layers_across_y_carry_only_c11(tmp_path, solver):
     assert img["rank"] == 1 and img["direction"] == [1, 0]
     assert net["reason"] == "the bonded network " + REASON_Y and img["reason"] == "the solid " + REASON_Y
     report = (tmp_path / "case" / "run" / "report.md").read_text()
-    assert f"DEM network: the bonded network {REASON_Y}" in report and f"Image: the solid {REASON_Y}" in report
+    assert (
+        f"DEM network: the bonded network {REASON_Y}" in report and f"Image: the solid {REASON_Y}" in report
+    )
     assert out["difference"]["dem_vs_fullfield"]["C22"] is None  # against an exact zero: no ratio, no NaN
 
 

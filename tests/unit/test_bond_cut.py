@@ -1,6 +1,6 @@
 """The bond-path rules of tagging (issue 22): a bond whose centre-to-centre path crosses a void
-pixel is cut (``bond_rule = "void_cut"``); ``"separated"`` cuts it only when the void separates its
-two disks in the pixels round it; ``"centroid"`` (the default) keeps it.
+pixel is cut (``bond_rule = "void_cut"``); ``"separated"`` (the default) cuts it only when the void
+separates its two disks in the pixels round it; ``"centroid"`` (the method's rule) keeps it.
 
 Small hand-made phase maps and two-disk bonds (no LAMMPS): a bond across a 1-px void row is cut
 and one beside it is not; the path is the minimum image across the periodic edge; the sampling
@@ -239,9 +239,9 @@ fraction = 1.0
 
 
 def test_case_bond_rule_key():
-    assert parse_case(CASE.format(line="")).bond_rule == "centroid"  # the default: docs/accuracy.md
+    assert parse_case(CASE.format(line="")).bond_rule == "separated"  # the default: docs/accuracy.md
     assert parse_case(CASE.format(line='bond_rule = "void_cut"')).bond_rule == "void_cut"
-    assert parse_case(CASE.format(line='bond_rule = "separated"')).bond_rule == "separated"
+    assert parse_case(CASE.format(line='bond_rule = "centroid"')).bond_rule == "centroid"
     with pytest.raises(CaseError, match=r"\[model\] bond_rule='midpoint' must be one of"):
         parse_case(CASE.format(line='bond_rule = "midpoint"'))
     with pytest.raises(CaseError, match="bond_rule"):

@@ -314,11 +314,11 @@ def test_distributed_equals_whole(tmp_path, ranks):
 
 def test_thin_crack_cuts_the_bonds_across_it():
     """The lattice's bonds across a 1-px pore column between disk centres are cut (void_cut rule),
-    kept under the centroid rule (the default); no disk sits in the column."""
+    kept under the centroid rule; no disk sits in the column."""
     whole = lattice_with_islands()
     pmap = thin_crack(whole)
     cut, report = tag_packing(whole, pmap, ["pore"], bond_rule="void_cut")
-    kept, centroid = tag_packing(whole, pmap, ["pore"])
+    kept, centroid = tag_packing(whole, pmap, ["pore"], bond_rule="centroid")
     assert report.removed_void == centroid.removed_void
     assert report.bonds_cut > 0 and centroid.bonds_cut == 0
     assert cut.n_bonds < kept.n_bonds

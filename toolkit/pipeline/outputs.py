@@ -194,7 +194,8 @@ def tensor_error(C, ref, *, norm: bool = True) -> dict[str, float | None]:
         ``"C"`` (with ``norm``): relative Frobenius norm ``||C - ref|| / ||ref||`` (>= 0); ``"C11"``,
         ``"C22"``, ``"C12"``, ``"C33"``: signed relative differences of those entries; ``"k"``,
         ``"mu"``: signed relative differences of the isotropic projections (area bulk and shear
-        modulus). Dimensionless; None where the reference value is 0.
+        modulus). Dimensionless; None where the reference value is 0 (within 1e-9 of the
+        reference's largest entry) and ``C``'s is not.
     """
     C = np.asarray(C, float)
     ref = np.asarray(ref, float)
@@ -204,8 +205,12 @@ def tensor_error(C, ref, *, norm: bool = True) -> dict[str, float | None]:
         out["C"] = float(np.linalg.norm(C - ref)) / size if size > 0 else None
     k, mu = elastic.isotropic_projection(C)
     kr, mr = elastic.isotropic_projection(ref)
+    # a reference entry within round-off of zero (1e-9 of the tensor's largest: the FFT's zeros
+    # across void layers come out ~1e-16) is zero, and has no relative difference
+    zero = 1e-9 * float(np.abs(ref).max(initial=0.0))
     for name, i, j in (("C11", 0, 0), ("C22", 1, 1), ("C12", 0, 1), ("C33", 2, 2)):
-        out[name] = rel(C[i, j], ref[i, j])
+        r = ref[i, j] if abs(ref[i, j]) > zero else 0.0
+        out[name] = rel(C[i, j], r) if r != 0 else (0.0 if abs(C[i, j]) <= zero else None)
     out["k"] = rel(float(k), float(kr))
     out["mu"] = rel(float(mu), float(mr))
     return out
