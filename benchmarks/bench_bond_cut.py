@@ -43,12 +43,16 @@ bond_rule = "{rule}"
 [packing]
 particles = {n}
 seed = {seed}
+sizing = "{sizing}"
+{sizing_extra}
 
 [phases.matrix]
 K = 30e9
 G = 18e9
 value = 200
 {pores}"""
+#: extra [packing] lines of the adaptive sizing (--size-range, --grading)
+SIZING_EXTRA = ""
 PORES = """
 [phases.cracks]
 void = true
@@ -75,7 +79,9 @@ def crack_image(count: int = 12, half_width: float = 0.6, lengths=(15, 30), seed
     return img
 
 
-def run(name: str, img: np.ndarray, rule: str, n: int, seed: int, work: Path, cache: Path) -> dict:
+def run(
+    name: str, img: np.ndarray, rule: str, n: int, seed: int, work: Path, cache: Path, sizing: str = "uniform"
+) -> dict:
     from PIL import Image
 
     from toolkit.image import phase_map
@@ -88,7 +94,17 @@ def run(name: str, img: np.ndarray, rule: str, n: int, seed: int, work: Path, ca
     folder.mkdir(parents=True, exist_ok=True)
     Image.fromarray(img).save(folder / "image.png")
     pores = PORES if (img == 0).any() else ""
-    text = CASE.format(name=name, rule=base, L=LENGTH, image="image.png", n=n, seed=seed, pores=pores)
+    text = CASE.format(
+        name=name,
+        rule=base,
+        L=LENGTH,
+        image="image.png",
+        n=n,
+        seed=seed,
+        pores=pores,
+        sizing=sizing,
+        sizing_extra=SIZING_EXTRA,
+    )
     (folder / "case.toml").write_text(text)
     case = parse_case(text, path=folder / "case.toml")
     default = phase_map.SEPARATION_MARGIN
@@ -125,7 +141,14 @@ def main() -> None:
         "--rules", default="centroid,void_cut,separated", help="comma-separated; separated:M = margin M"
     )
     ap.add_argument("--cache", type=Path, default=None)
+    ap.add_argument("--sizing", choices=("uniform", "adaptive"), default="uniform", help="[packing] sizing")
+    ap.add_argument("--size-range", type=float, default=None, help="[packing] size_range (adaptive)")
+    ap.add_argument("--grading", type=float, default=None, help="[packing] grading (adaptive)")
     args = ap.parse_args()
+    global SIZING_EXTRA
+    SIZING_EXTRA = "\n".join(
+        f"{k} = {v}" for k, v in (("size_range", args.size_range), ("grading", args.grading)) if v is not None
+    )
     rules = [r.strip() for r in args.rules.split(",") if r.strip()]
     for r in rules:
         base, _, margin = r.partition(":")
@@ -139,7 +162,7 @@ def main() -> None:
         rows = [run("intact", intact, "centroid", args.particles, args.seed, work, cache)]
         rows[0]["rule"] = "any"
         for rule in rules:
-            rows.append(run("cracked", cracked, rule, args.particles, args.seed, work, cache))
+            rows.append(run("cracked", cracked, rule, args.particles, args.seed, work, cache, args.sizing))
 
     def pct(v):
         return "   n/a" if v is None else f"{100 * v:+6.1f}"
