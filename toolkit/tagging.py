@@ -14,7 +14,8 @@ Why the bond path: a bond stands for the material between two disk centres. Unde
 rule only disks whose centre falls in a void are removed, so bonds bridge cracks and pore seams
 thinner than a disk and the network carries load where the image has none (issue 22: 12 thin
 cracks in a 30 GPa matrix left the DEM 27.8 % from the FFT tensor, against 0.8 % without them).
-The path is sampled at a quarter of the smaller pixel side (:func:`toolkit.image.phase_map.segments_hit`).
+``"void_cut"`` samples the path at a quarter of the smaller pixel side
+(:func:`toolkit.image.phase_map.segments_hit`).
 A bond that clips the edge of a round pore, its two disks joined by solid round the clip, is cut by
 ``"void_cut"`` although the pore is already represented by its removed disks; ``"separated"`` keeps
 it (:func:`toolkit.image.phase_map.segments_separated`).
@@ -236,9 +237,10 @@ def separated_bonds(packing: Packing, phase_map, void_idx, comm=None) -> np.ndar
     """Mask of this rank's bonds whose two disks the pixels of ``void_idx`` separate locally (the
     ``"separated"`` rule).
 
-    A bond whose segment (minimum image) crosses a void pixel is cut only if, in the window of
-    pixels round the segment, the solid pixel under one centre is not 4-connected to the one under
-    the other (:func:`toolkit.image.phase_map.segments_separated`): a crack across the bond cuts
+    A bond (its segment: the minimum image) is cut only if, in the window of pixels round the
+    segment, the solid pixel under one centre is not 4-connected to the one under the other
+    (:func:`toolkit.image.phase_map.segments_separated`; only bonds with a void pixel in the box of
+    their end pixels are tested): a crack across the bond cuts
     it, a pore edge it clips with solid round the clip does not (the pore's own disks are already
     gone). Collective for a distributed packing, as :func:`void_bonds`.
     """

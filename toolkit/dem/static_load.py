@@ -113,8 +113,10 @@ def static_reason(packing: Packing, coefficients: Coefficients, comm=None) -> st
 
     keep, span = spanning_clusters(packing, comm)
     outside = int(reduce.total(float(np.count_nonzero(~keep)), comm))
-    if outside or span.rank == 0:
+    if outside:
         return f"{outside} disks are outside the clusters that span the sample (floppy in the operator)"
+    if span.rank == 0:
+        return "no bonded cluster spans the sample (an island: its rotation is floppy in the operator)"
     if packing.part is not None and span.rank == 1:
         return (
             "the network is slabs that span the sample in one direction only; the distributed static "

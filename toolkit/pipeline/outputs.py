@@ -64,15 +64,17 @@ class RunResult:
     checkpoint: object = None  # toolkit.pipeline.checkpoint.RunState: what results.h5 stores for --resume
 
     def percolation(self) -> dict:
-        """``{"network": Span dict, "image": Span dict}`` (:meth:`toolkit.span.Span.to_dict`)."""
+        """``{"network": Span dict, "image": Span dict}`` (:meth:`toolkit.span.Span.to_dict`); the
+        image's span is found once (a labelling of the whole image) and kept in ``extra``."""
         from toolkit.image.span_image import image_span
 
-        span = getattr(self.tag_report, "span", None)
-        voids = [p.name for p in self.case.phases if p.void]
-        return {
-            "network": span.to_dict() if span is not None else None,
-            "image": image_span(self.phase_map, voids).to_dict() if self.phase_map is not None else None,
-        }
+        if "percolation" not in self.extra:
+            span = getattr(self.tag_report, "span", None)
+            voids = [p.name for p in self.case.phases if p.void]
+            image = image_span(self.phase_map, voids).to_dict() if self.phase_map is not None else None
+            network = span.to_dict() if span is not None else None
+            self.extra["percolation"] = {"network": network, "image": image}
+        return self.extra["percolation"]
 
     def to_dict(self) -> dict:
         """``results.json`` (moduli in Pa; C as 3 lists of 3, Voigt xx yy xy, engineering shear)."""
