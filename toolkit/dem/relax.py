@@ -117,6 +117,7 @@ def relax_case(
     *,
     grid=None,
     dynamics: Dynamics | None = None,
+    scale: float = 0.0,
 ) -> LoadRun:
     """Relax one load case in a set-up ``engine`` (:func:`setup_engine`); check the result.
 
@@ -126,6 +127,9 @@ def relax_case(
     ``dynamics``, for the damping per type), cycles of ``protocol.cycle`` damped steps each followed
     by a coarse correction come in between (:func:`_coarse_relax`); the same criterion then holds
     sooner. Any number of relaxations may follow one setup: each starts from the restored reference.
+    ``scale`` (Pa per unit strain): the largest stress per unit strain of the loading's earlier
+    relaxations (:func:`stress_scale`), which sets the stop criterion's floor (``relax_start.lmp``);
+    0 before any.
 
     Raises
     ------
@@ -135,23 +139,31 @@ def relax_case(
     folder = Path(folder)
     t0, where = begin_case(engine, case, strain)
     with blowups(protocol, where):
-        start_case(engine, folder, case, strain)
+        start_case(engine, folder, case, strain, scale)
         coarse_state = finish_case(engine, folder, protocol, grid=grid, dynamics=dynamics)
     return case_result(engine, case, strain, protocol, t0, where, coarse_state)
 
 
 def begin_case(engine, case: str, strain: float) -> tuple[float, str]:
     """Ready ``engine`` for a load case (its index variables deleted; collective): (start time, name)."""
-    for name in ("case", "strain"):  # index variables: redefining needs a delete first
+    for name in ("case", "strain", "s_scale"):  # index variables: redefining needs a delete first
         engine.command(f"variable {name} delete", where="relax_case")
     reduce.barrier(engine.comm)
     return time.perf_counter(), f"load case {case} at strain {strain:+.3g}"
 
 
-def start_case(engine, folder: Path, case: str, strain: float) -> None:
+def start_case(engine, folder: Path, case: str, strain: float, scale: float = 0.0) -> None:
     """``relax_start.lmp``: the unstrained reference restored, the strain applied through the box
-    (``remap``: every disk at its affine position; for gxy every disk rotated by -gxy/2)."""
-    engine.run_deck(Path(folder) / "relax_start.lmp", variables={"case": case, "strain": repr(float(strain))})
+    (``remap``: every disk at its affine position; for gxy every disk rotated by -gxy/2); ``scale``
+    the stop criterion's stress scale (:func:`relax_case`)."""
+    variables = {"case": case, "strain": repr(float(strain)), "s_scale": repr(float(scale))}
+    engine.run_deck(Path(folder) / "relax_start.lmp", variables=variables)
+
+
+def stress_scale(pairs) -> float:
+    """The largest stress norm per unit strain of ``(stress, strain)`` pairs, Pa: the stop
+    criterion's scale for the next relaxation (0 for none)."""
+    return max((_stress_norm(np.asarray(s, float)) / abs(e) for s, e in pairs if e), default=0.0)
 
 
 def finish_case(engine, folder: Path, protocol: LoadProtocol, *, grid=None, dynamics=None) -> dict | None:

@@ -209,7 +209,9 @@ def verify_case(
     solution = states.solutions[(case, float(strain))]
     t0, where = relax.begin_case(engine, case, strain)
     with relax.blowups(protocol, where):
-        relax.start_case(engine, folder, case, strain)
+        # the solved states' stresses set the floor of any dynamics that must finish this one
+        scale = relax.stress_scale((s.stress, e) for (_, e), s in states.solutions.items())
+        relax.start_case(engine, folder, case, strain, scale)
         xy, theta = local_state(engine, states.packing, solution, reduce_comm(engine, states.packing))
         engine.set_planar_state(xy, theta)
         engine.command("run 0 post no", where=where)

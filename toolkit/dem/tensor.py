@@ -243,7 +243,10 @@ def _run_all(engine, plan: _Plan, states, progress) -> tuple[list[LoadRun], obje
                 run = static_load.verify_case(engine, plan.folder, case, e, states, protocol, finish=finish)
             else:
                 g, dyn = finish()
-                run = relax.relax_case(engine, plan.folder, case, e, protocol, grid=g, dynamics=dyn)
+                scale = relax.stress_scale((r.stress, r.strain) for r in runs)
+                run = relax.relax_case(
+                    engine, plan.folder, case, e, protocol, grid=g, dynamics=dyn, scale=scale
+                )
             runs.append(run)
             if case == PICTURE_CASE and e > 0:  # the state is still the solved one: read it now
                 pictured = relax.disk_stresses(engine, plan.packing, case, e)
