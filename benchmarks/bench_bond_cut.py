@@ -43,16 +43,13 @@ bond_rule = "{rule}"
 [packing]
 particles = {n}
 seed = {seed}
-sizing = "{sizing}"
-{sizing_extra}
+{sizing}
 
 [phases.matrix]
 K = 30e9
 G = 18e9
 value = 200
 {pores}"""
-#: extra [packing] lines of the adaptive sizing (--size-range, --grading)
-SIZING_EXTRA = ""
 PORES = """
 [phases.cracks]
 void = true
@@ -80,8 +77,16 @@ def crack_image(count: int = 12, half_width: float = 0.6, lengths=(15, 30), seed
 
 
 def run(
-    name: str, img: np.ndarray, rule: str, n: int, seed: int, work: Path, cache: Path, sizing: str = "uniform"
+    name: str,
+    img: np.ndarray,
+    rule: str,
+    n: int,
+    seed: int,
+    work: Path,
+    cache: Path,
+    sizing: str = 'sizing = "uniform"',
 ) -> dict:
+    """One image end to end under one rule; ``sizing`` the case's [packing] sizing lines."""
     from PIL import Image
 
     from toolkit.image import phase_map
@@ -103,7 +108,6 @@ def run(
         seed=seed,
         pores=pores,
         sizing=sizing,
-        sizing_extra=SIZING_EXTRA,
     )
     (folder / "case.toml").write_text(text)
     case = parse_case(text, path=folder / "case.toml")
@@ -145,10 +149,8 @@ def main() -> None:
     ap.add_argument("--size-range", type=float, default=None, help="[packing] size_range (adaptive)")
     ap.add_argument("--grading", type=float, default=None, help="[packing] grading (adaptive)")
     args = ap.parse_args()
-    global SIZING_EXTRA
-    SIZING_EXTRA = "\n".join(
-        f"{k} = {v}" for k, v in (("size_range", args.size_range), ("grading", args.grading)) if v is not None
-    )
+    extra = (("size_range", args.size_range), ("grading", args.grading))
+    sizing = "\n".join([f'sizing = "{args.sizing}"'] + [f"{k} = {v}" for k, v in extra if v is not None])
     rules = [r.strip() for r in args.rules.split(",") if r.strip()]
     for r in rules:
         base, _, margin = r.partition(":")
@@ -162,7 +164,7 @@ def main() -> None:
         rows = [run("intact", intact, "centroid", args.particles, args.seed, work, cache)]
         rows[0]["rule"] = "any"
         for rule in rules:
-            rows.append(run("cracked", cracked, rule, args.particles, args.seed, work, cache, args.sizing))
+            rows.append(run("cracked", cracked, rule, args.particles, args.seed, work, cache, sizing))
 
     def pct(v):
         return "   n/a" if v is None else f"{100 * v:+6.1f}"

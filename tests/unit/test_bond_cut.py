@@ -204,13 +204,18 @@ def test_crossing_a_line_at_any_angle_is_always_cut():
     assert segments_hit(pmap, x0, y0, ddx, ddy, [1]).all()
 
 
-def test_deterministic_and_independent_of_chunking(monkeypatch):
-    rng = np.random.default_rng(5)
-    labels = (rng.uniform(size=(32, 32)) < 0.05).astype(np.int32)
-    pmap = _map(labels)
-    m = 3000
+def _random_segments(seed: int, void_fraction: float, m: int = 3000):
+    """A 32 x 32 px map with random void pixels and ``m`` random segments (~2 px long) on it."""
+    rng = np.random.default_rng(seed)
+    pmap = _map((rng.uniform(size=(32, 32)) < void_fraction).astype(np.int32))
     x0, y0 = rng.uniform(0, 32 * MM, (2, m))
     ddx, ddy = rng.normal(0, 2 * MM, (2, m))
+    return pmap, x0, y0, ddx, ddy
+
+
+def test_deterministic_and_independent_of_chunking(monkeypatch):
+    m = 3000
+    pmap, x0, y0, ddx, ddy = _random_segments(5, 0.05, m)
     first = segments_hit(pmap, x0, y0, ddx, ddy, [1])
     again = segments_hit(pmap, x0, y0, ddx, ddy, [1])
     monkeypatch.setattr(pm_module, "SEGMENT_CHUNK", 37)
@@ -391,12 +396,7 @@ def test_a_void_layer_spanning_the_cell_cuts_every_bond_across_it():
 
 
 def test_separated_deterministic_independent_of_chunking_and_within_void_cut(monkeypatch):
-    rng = np.random.default_rng(9)
-    labels = (rng.uniform(size=(32, 32)) < 0.12).astype(np.int32)
-    pmap = _map(labels)
-    m = 3000
-    x0, y0 = rng.uniform(0, 32 * MM, (2, m))
-    ddx, ddy = rng.normal(0, 2 * MM, (2, m))
+    pmap, x0, y0, ddx, ddy = _random_segments(9, 0.12)
     first = segments_separated(pmap, x0, y0, ddx, ddy, [1])
     hit = segments_hit(pmap, x0, y0, ddx, ddy, [1])
     monkeypatch.setattr(pm_module, "SEGMENT_CHUNK", 37)

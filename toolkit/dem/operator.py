@@ -322,12 +322,9 @@ def factorise(op: StaticOperator, *, pin: int = 0):
             "static operator: a direct factorisation needs the whole packing; a distributed block "
             "is solved by toolkit.dem.solver.StaticSolver (PCG)"
         )
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    from toolkit.tagging import _components
 
-    n = op.size // 3
-    graph = coo_matrix((np.ones(len(op.i)), (op.i, op.j)), shape=(n, n))
-    labels = connected_components(graph, directed=False)[1]
+    labels = _components(op.size // 3, np.column_stack([op.i, op.j]))
     pins = np.unique(labels, return_index=True)[1]
     pins[labels[pin]] = pin
     keep = np.ones(op.size, bool)

@@ -120,7 +120,7 @@ def _keep_spanning(sizes: np.ndarray, windings: list) -> tuple[np.ndarray, list]
         keep = np.zeros(len(sizes), bool)
         if len(sizes):
             keep[int(np.argmax(sizes))] = True
-    kept = [w for k, w in zip(keep, windings, strict=True) if k for w in w]
+    kept = [w for c in np.flatnonzero(keep) for w in windings[c]]
     return keep, kept
 
 
